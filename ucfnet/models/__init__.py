@@ -1,0 +1,5 @@
+"""Networks: the UCFNet stereo network, the area-level uncertainty network, the monocular depth network."""
+
+from ucfnet.models.resnet import ResNet34Encoder
+
+__all__ = ["ResNet34Encoder"]
