@@ -1,0 +1,109 @@
+# The paper's settings (UCFNet, TPAMI 2023, "Implementation Details"): max_disp 256, width 1.0,
+# switch training 20 ReLU + 15 Mish epochs, refinement 20 epochs at 1e-4, area net 15 epochs at 1e-3
+# halved after 10/12/14, adaptation 50 + 50 epochs, area filter at 0.2, two rounds.
+# Use it with:  cp params/paper.yaml params.yaml && dvc repro   (a GPU is strongly advised).
+# Point pretrain.dataset at SceneFlow and `targets` at your target data (dataset specs, see README).
+common:
+  device: auto          # auto (CUDA when available, else CPU), cpu, or cuda:N
+  seed: 0
+  num_threads: 2        # torch intra-op threads on CPU (0 = torch's default)
+  mixed_precision: false  # autocast on CUDA only
+
+prepare:
+  source:               # SceneFlow-like synthetic source domain (with ground truth)
+    n_pairs: 2000
+    height: 384
+    width: 768
+    min_disparity: 2.0
+    max_disparity: 192.0
+    seed: 1
+  target:               # synthetic target domain with a real gap (ground truth kept for measuring)
+    n_pairs: 200
+    height: 384
+    width: 768
+    min_disparity: 4.0
+    max_disparity: 96.0
+    seed: 2
+    grayscale: false
+  target_test_pairs: 10 # held out from mono training, for its evaluation
+
+model:
+  max_disp: 256
+  width: 1.0
+  cascade_planes: [16, 12]
+  refinement: true
+
+area_model:
+  width: 1.0
+
+pretrain:
+  dataset: synthetic-source   # e.g. sceneflow:/data/SceneFlow
+  crop: [256, 512]
+  batch_size: 16
+  lr: 0.001
+  relu_epochs: 20
+  mish_epochs: 15
+  refine_epochs: 20
+  refine_lr: 0.0001
+  loss_weights: {stage3: 0.5, stage2: 0.7, stage1: 1.0, refined: 1.0}
+  checkpoint_every: 100
+  num_workers: 0
+
+area_net:
+  dataset: synthetic-source
+  crop: [256, 512]
+  batch_size: 8
+  epochs: 15
+  lr: 0.001
+  milestones: [0.6667, 0.8, 0.9333]
+  delta: 1.0
+  checkpoint_every: 100
+
+# Targets to adapt to (dataset specs, see README): pooled into one unlabelled target set.
+targets: [synthetic-target, middlebury-motorcycle]
+
+# One entry per round; round k+1 predicts with round k's model.
+rounds:
+  r1:
+    input_model: runs/area_net/model.pt
+    filter: area          # area (U_area < t, paper best 0.2) or pixel (sqrt(U_pixel) < t, paper best 0.9)
+    threshold: 0.2
+    epochs: 50
+    lr: 0.001
+    refine_epochs: 50
+    refine_lr: 0.0001
+    area_epochs: 15
+    area_lr: 0.001
+    crop: [256, 512]
+    batch_size: 8
+  r2:
+    input_model: runs/rounds/r1/model.pt
+    filter: area
+    threshold: 0.2
+    epochs: 50
+    lr: 0.001
+    refine_epochs: 50
+    refine_lr: 0.0001
+    area_epochs: 15
+    area_lr: 0.001
+    crop: [256, 512]
+    batch_size: 8
+
+iterate:
+  final_round: null     # null = the last round
+
+mono:
+  width: 0.25
+  max_depth: 80.0
+  crop: [256, 512]
+  batch_size: 8
+  epochs: 20
+  lr: 0.0001
+  silog_lambda: 0.85
+  compare: true         # also train on ground truth and on dense predictions (the paper's comparison)
+
+evaluate:
+  targets: [synthetic-target, middlebury-motorcycle]
+  sparsification_step: 0.05
+  sgbm_num_disparities: 192
+  sgbm_block_size: 5

@@ -1,0 +1,272 @@
+"""params.yaml → validated, typed configuration.
+
+Every stage calls :func:`load_params` first. An unknown key, a wrong type or an out-of-range
+value is one :class:`~ucfnet.errors.ConfigError` naming the key (``pretrain.lr``), before any
+work starts.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from ucfnet.errors import ConfigError
+
+PositiveInt = Annotated[int, Field(gt=0)]
+NonNegativeInt = Annotated[int, Field(ge=0)]
+PositiveFloat = Annotated[float, Field(gt=0)]
+Fraction = Annotated[float, Field(gt=0, lt=1)]
+CropSize = tuple[PositiveInt, PositiveInt]
+
+ROUND_NAME = re.compile(r"^r[1-9][0-9]*$")
+STAGE_NAMES = ("stage3", "stage2", "stage1", "refined")
+
+
+class Section(BaseModel):
+    """Base of every params section: unknown keys and silent type coercions are errors."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+class CommonParams(Section):
+    device: str = "auto"
+    seed: NonNegativeInt = 0
+    num_threads: NonNegativeInt = 2
+    mixed_precision: bool = False
+
+    @field_validator("device")
+    @classmethod
+    def _device(cls, value: str) -> str:
+        if value not in ("auto", "cpu", "cuda") and not re.fullmatch(r"cuda:\d+", value):
+            raise ValueError("must be 'auto', 'cpu', 'cuda' or 'cuda:N'")
+        return value
+
+
+class SyntheticDomainParams(Section):
+    n_pairs: PositiveInt
+    height: Annotated[int, Field(ge=32)]
+    width: Annotated[int, Field(ge=32)]
+    min_disparity: Annotated[float, Field(ge=0)] = 0.0
+    max_disparity: PositiveFloat
+    seed: NonNegativeInt = 0
+    grayscale: bool = False
+
+    @model_validator(mode="after")
+    def _range(self) -> SyntheticDomainParams:
+        if self.min_disparity >= self.max_disparity:
+            raise ValueError("min_disparity must be below max_disparity")
+        return self
+
+
+class PrepareParams(Section):
+    source: SyntheticDomainParams
+    target: SyntheticDomainParams
+    target_test_pairs: NonNegativeInt = 0
+
+
+class ModelParams(Section):
+    max_disp: PositiveInt = 256
+    width: PositiveFloat = 1.0
+    cascade_planes: tuple[PositiveInt, PositiveInt] = (16, 12)
+    refinement: bool = True
+
+    @field_validator("max_disp")
+    @classmethod
+    def _multiple_of_32(cls, value: int) -> int:
+        if value % 32:
+            raise ValueError(f"must be a positive multiple of 32 (got {value})")
+        return value
+
+
+class AreaModelParams(Section):
+    width: PositiveFloat = 1.0
+
+
+class PretrainParams(Section):
+    dataset: str = "synthetic-source"
+    crop: CropSize = (256, 512)
+    batch_size: PositiveInt = 16
+    lr: PositiveFloat = 1e-3
+    relu_epochs: NonNegativeInt = 20
+    mish_epochs: NonNegativeInt = 15
+    refine_epochs: NonNegativeInt = 20
+    refine_lr: PositiveFloat = 1e-4
+    loss_weights: dict[str, Annotated[float, Field(ge=0)]] = Field(
+        default_factory=lambda: {"stage3": 0.5, "stage2": 0.7, "stage1": 1.0, "refined": 1.0}
+    )
+    checkpoint_every: PositiveInt = 200
+    num_workers: NonNegativeInt = 0
+
+    @field_validator("loss_weights")
+    @classmethod
+    def _stage_names(cls, value: dict[str, float]) -> dict[str, float]:
+        unknown = sorted(set(value) - set(STAGE_NAMES))
+        if unknown:
+            raise ValueError(f"unknown stage(s) {unknown}; expected some of {list(STAGE_NAMES)}")
+        return value
+
+
+class AreaNetParams(Section):
+    dataset: str = "synthetic-source"
+    crop: CropSize = (256, 512)
+    batch_size: PositiveInt = 8
+    epochs: PositiveInt = 15
+    lr: PositiveFloat = 1e-3
+    milestones: tuple[Fraction, ...] = (10 / 15, 12 / 15, 14 / 15)
+    delta: PositiveFloat = 1.0
+    checkpoint_every: PositiveInt = 200
+
+
+class RoundParams(Section):
+    input_model: str
+    filter: Literal["pixel", "area"] = "area"
+    threshold: PositiveFloat = 0.2
+    epochs: NonNegativeInt = 50
+    lr: PositiveFloat = 1e-3
+    refine_epochs: NonNegativeInt = 50
+    refine_lr: PositiveFloat = 1e-4
+    area_epochs: NonNegativeInt = 15
+    area_lr: PositiveFloat = 1e-3
+    crop: CropSize = (256, 512)
+    batch_size: PositiveInt = 8
+
+    @model_validator(mode="after")
+    def _threshold_range(self) -> RoundParams:
+        if self.filter == "area" and not self.threshold < 1:
+            raise ValueError(f"an area threshold must lie in (0, 1) (got {self.threshold})")
+        return self
+
+
+class IterateParams(Section):
+    final_round: str | None = None
+
+
+class MonoParams(Section):
+    width: PositiveFloat = 1.0
+    max_depth: PositiveFloat = 80.0
+    crop: CropSize = (256, 512)
+    batch_size: PositiveInt = 8
+    epochs: PositiveInt = 20
+    lr: PositiveFloat = 1e-4
+    silog_lambda: Annotated[float, Field(ge=0, le=1)] = 0.85
+    compare: bool = True
+
+
+class EvaluateParams(Section):
+    targets: list[str] = Field(default_factory=lambda: ["synthetic-target", "middlebury-motorcycle"])
+    sparsification_step: Fraction = 0.05
+    sgbm_num_disparities: PositiveInt = 64
+    sgbm_block_size: PositiveInt = 5
+
+
+class Params(Section):
+    """The whole params.yaml, one attribute per section (grouped by stage)."""
+
+    common: CommonParams = Field(default_factory=CommonParams)
+    prepare: PrepareParams
+    model: ModelParams = Field(default_factory=ModelParams)
+    area_model: AreaModelParams = Field(default_factory=AreaModelParams)
+    pretrain: PretrainParams = Field(default_factory=PretrainParams)
+    area_net: AreaNetParams = Field(default_factory=AreaNetParams)
+    targets: list[str] = Field(default_factory=lambda: ["synthetic-target", "middlebury-motorcycle"])
+    rounds: dict[str, RoundParams]
+    iterate: IterateParams = Field(default_factory=IterateParams)
+    mono: MonoParams = Field(default_factory=MonoParams)
+    evaluate: EvaluateParams = Field(default_factory=EvaluateParams)
+
+    @field_validator("rounds")
+    @classmethod
+    def _round_names(cls, value: dict[str, RoundParams]) -> dict[str, RoundParams]:
+        if not value:
+            raise ValueError("at least one round is required")
+        bad = [name for name in value if not ROUND_NAME.match(name)]
+        if bad:
+            raise ValueError(f"round names must be r1, r2, … (got {bad})")
+        expected = [f"r{i}" for i in range(1, len(value) + 1)]
+        if sorted(value, key=lambda n: int(n[1:])) != expected:
+            raise ValueError(f"rounds must be numbered consecutively {expected} (got {list(value)})")
+        return value
+
+    @model_validator(mode="after")
+    def _final_round(self) -> Params:
+        final = self.iterate.final_round
+        if final is not None and final not in self.rounds:
+            raise ValueError(f"iterate.final_round {final!r} is not one of the rounds {list(self.rounds)}")
+        return self
+
+    @property
+    def round_names(self) -> list[str]:
+        """Rounds in order r1, r2, …."""
+        return sorted(self.rounds, key=lambda name: int(name[1:]))
+
+    @property
+    def final_round(self) -> str:
+        return self.iterate.final_round or self.round_names[-1]
+
+
+def _key_path(location: tuple[Any, ...]) -> str:
+    return ".".join(str(part) for part in location) or "<root>"
+
+
+def _format_errors(error: ValidationError, source: str) -> str:
+    lines = []
+    for item in error.errors():
+        key = _key_path(item["loc"])
+        if item["type"] == "extra_forbidden":
+            lines.append(f"{source}: unknown key '{key}'")
+        elif item["type"] == "missing":
+            lines.append(f"{source}: missing key '{key}'")
+        else:
+            lines.append(f"{source}: key '{key}': {item['msg']} (got {item.get('input')!r})")
+    return "\n".join(lines)
+
+
+def parse_params(data: Any, source: str = "params.yaml") -> Params:
+    """Validate an already-parsed params mapping."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: expected a mapping of sections at the top level")
+    try:
+        # JSON mode: YAML lists may fill tuple fields, ints may fill float fields, nothing else
+        # is coerced (a quoted "0.1" or a 1.5 where an int is due is an error).
+        return Params.model_validate_json(json.dumps(data))
+    except ValidationError as exc:
+        raise ConfigError(_format_errors(exc, source)) from None
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{source}: values must be plain YAML scalars, lists and mappings ({exc})") from None
+
+
+class _ParamsLoader(yaml.SafeLoader):
+    """Safe YAML loader that reads ``1e-3`` as a float, as YAML 1.2 (and DVC) do."""
+
+
+_ParamsLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def load_params(path: str | os.PathLike[str] = "params.yaml") -> Params:
+    """Read and validate params.yaml; one ConfigError naming the key on any problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"params file {path} does not exist")
+    try:
+        data = yaml.load(path.read_text(encoding="utf-8"), Loader=_ParamsLoader)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+    return parse_params(data, str(path))
+
+
+def params_hash(section: BaseModel | dict[str, Any]) -> str:
+    """Short stable hash of a params section (recorded beside every pseudo-label)."""
+    payload = section.model_dump(mode="json") if isinstance(section, BaseModel) else section
+    blob = json.dumps(payload, sort_keys=True, separators=(",", ":")).encode("utf-8")
+    return hashlib.sha256(blob).hexdigest()[:16]

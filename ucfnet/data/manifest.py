@@ -1,0 +1,147 @@
+"""Parquet manifests (one table a dataset) and the rejected-files table for scanned input.
+
+Paths are stored relative to the manifest's folder (POSIX separators) so a manifest stays valid
+when the repository is moved or checked out elsewhere; reading resolves them back.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from ucfnet.atomic import atomic_path
+from ucfnet.data.pairs import StereoPair
+from ucfnet.errors import InputFileError
+
+MANIFEST_SCHEMA = pa.schema([
+    pa.field("pair_id", pa.string(), nullable=False),
+    pa.field("dataset", pa.string(), nullable=False),
+    pa.field("domain", pa.string(), nullable=False),
+    pa.field("split", pa.string(), nullable=False),
+    pa.field("left", pa.string(), nullable=False),
+    pa.field("right", pa.string(), nullable=False),
+    pa.field("disparity", pa.string(), nullable=True),
+    pa.field("calib", pa.string(), nullable=True),
+    pa.field("height", pa.int32(), nullable=False),
+    pa.field("width", pa.int32(), nullable=False),
+    pa.field("has_gt", pa.bool_(), nullable=False),
+])
+
+REJECTED_SCHEMA = pa.schema([
+    pa.field("path", pa.string(), nullable=False),
+    pa.field("reason", pa.string(), nullable=False),
+    pa.field("time", pa.timestamp("us", tz="UTC"), nullable=False),
+])
+
+
+@dataclass(frozen=True)
+class RejectedFile:
+    """A scanned input file that was skipped, and why."""
+
+    path: Path
+    reason: str
+    time: datetime
+
+
+def reject(path: Path, reason: str) -> RejectedFile:
+    """A :class:`RejectedFile` stamped with the current UTC time."""
+    return RejectedFile(path=Path(path), reason=reason, time=datetime.now(timezone.utc))
+
+
+def _relative(path: Path | None, base: Path) -> str | None:
+    if path is None:
+        return None
+    return Path(os.path.relpath(Path(path).resolve(), base.resolve())).as_posix()
+
+
+def _absolute(text: str | None, base: Path) -> Path | None:
+    if text is None:
+        return None
+    path = Path(text)
+    return path if path.is_absolute() else Path(os.path.normpath(base / path))
+
+
+def _write_table(table: pa.Table, path: Path) -> None:
+    with atomic_path(path, suffix=".parquet") as tmp:
+        pq.write_table(table, tmp)
+
+
+def _read_table(path: Path, schema: pa.Schema, what: str) -> pa.Table:
+    if not path.is_file():
+        raise InputFileError(f"{path}: file not found (expected a {what} Parquet table)")
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowException, OSError) as error:
+        raise InputFileError(f"{path}: unreadable Parquet ({error}); expected a {what} table") from error
+    problems = []
+    for field in schema:
+        if field.name not in table.schema.names:
+            problems.append(f"missing column {field.name!r}")
+        elif not table.schema.field(field.name).type.equals(field.type):
+            problems.append(
+                f"column {field.name!r} is {table.schema.field(field.name).type}, expected {field.type}"
+            )
+    if problems:
+        raise InputFileError(f"{path}: not a {what} table ({'; '.join(problems)})")
+    return table.select(schema.names)
+
+
+def write_manifest(pairs: Sequence[StereoPair], path: str | os.PathLike[str]) -> Path:
+    """Write ``pairs`` as a Parquet manifest at ``path`` (atomically); returns the path."""
+    path = Path(path)
+    base = path.parent
+    columns = {
+        "pair_id": [p.pair_id for p in pairs], "dataset": [p.dataset for p in pairs],
+        "domain": [p.domain for p in pairs], "split": [p.split for p in pairs],
+        "left": [_relative(p.left, base) for p in pairs],
+        "right": [_relative(p.right, base) for p in pairs],
+        "disparity": [_relative(p.disparity, base) for p in pairs],
+        "calib": [_relative(p.calib, base) for p in pairs],
+        "height": [p.height for p in pairs], "width": [p.width for p in pairs],
+        "has_gt": [p.has_gt for p in pairs],
+    }
+    _write_table(pa.Table.from_pydict(columns, schema=MANIFEST_SCHEMA), path)
+    return path
+
+
+def read_manifest(path: str | os.PathLike[str]) -> list[StereoPair]:
+    """Read a manifest written by :func:`write_manifest`; a wrong schema is a clear error."""
+    path = Path(path)
+    rows = _read_table(path, MANIFEST_SCHEMA, "ucfnet manifest").to_pylist()
+    base = path.parent
+    pairs = []
+    for row in rows:
+        if row["has_gt"] != (row["disparity"] is not None):
+            raise InputFileError(f"{path}: pair {row['pair_id']} has has_gt={row['has_gt']} but"
+                                 f" disparity={row['disparity']!r}")
+        pairs.append(StereoPair(
+            pair_id=row["pair_id"], dataset=row["dataset"], domain=row["domain"], split=row["split"],
+            left=_absolute(row["left"], base), right=_absolute(row["right"], base),
+            disparity=_absolute(row["disparity"], base), calib=_absolute(row["calib"], base),
+            height=int(row["height"]), width=int(row["width"]),
+        ))
+    return pairs
+
+
+def write_rejected(rejected: Iterable[RejectedFile], path: str | os.PathLike[str]) -> Path:
+    """Write the rejected-files table (path, reason, time) atomically; returns the path."""
+    rejected = list(rejected)
+    columns = {
+        "path": [str(r.path) for r in rejected], "reason": [r.reason for r in rejected],
+        "time": [r.time for r in rejected],
+    }
+    path = Path(path)
+    _write_table(pa.Table.from_pydict(columns, schema=REJECTED_SCHEMA), path)
+    return path
+
+
+def read_rejected(path: str | os.PathLike[str]) -> list[RejectedFile]:
+    """Read a rejected-files table written by :func:`write_rejected`."""
+    rows = _read_table(Path(path), REJECTED_SCHEMA, "rejected-files").to_pylist()
+    return [RejectedFile(path=Path(r["path"]), reason=r["reason"], time=r["time"]) for r in rows]

@@ -1,0 +1,27 @@
+"""Pixel-level uncertainty (paper §3.2.3): soft-argmin disparity and the variance of the
+disparity probability distribution, ``U = Σ_d (d − d̂)² σ(−c)_d``."""
+
+from __future__ import annotations
+
+import torch
+
+
+def soft_argmin_and_uncertainty(cost: torch.Tensor, hypotheses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Soft-argmin disparity and pixel-level uncertainty of a 1-channel cost volume.
+
+    Args:
+        cost: (B, D, H, W) matching cost; lower cost = more likely (probabilities are softmax(−cost)).
+        hypotheses: the disparity of every plane, broadcastable to (B, D, H, W): a (D,) vector
+            reshaped to (1, D, 1, 1) for a dense volume, or per-pixel (B, D, H, W) for a cascade stage.
+
+    Returns:
+        ``(disparity, U)``, both (B, H, W): d̂ = Σ d p_d and U = Σ (d − d̂)² p_d ≥ 0 (a variance,
+        in squared units of ``hypotheses``; σ = √U).
+    """
+    if cost.dim() != 4:
+        raise ValueError(f"cost must be (B, D, H, W), got shape {tuple(cost.shape)}")
+    probability = torch.softmax(-cost, dim=1)
+    disparity = (probability * hypotheses).sum(dim=1)
+    # Centred second moment (not E[d²] − d̂², which cancels badly for large d in float32).
+    uncertainty = (probability * (hypotheses - disparity.unsqueeze(1)).square()).sum(dim=1)
+    return disparity, uncertainty.clamp_min(0.0)
