@@ -1,0 +1,249 @@
+"""Run a checkpoint over stereo pairs: dense disparity, pixel-level σ and area-level uncertainty.
+
+The prediction store of one round is a folder::
+
+    <out_dir>/<pair_id>.npz        disparity float32, sigma float16, area float16 (with an area net)
+    <out_dir>/predictions.parquet  one row a pair (PREDICTION_SCHEMA)
+
+written as a whole through :func:`ucfnet.atomic.atomic_directory`, so a killed run leaves the
+previous store intact.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+from tqdm import tqdm
+
+from ucfnet.atomic import atomic_directory
+from ucfnet.checkpoints import Checkpoint, load_checkpoint
+from ucfnet.colorize import colorize_disparity, write_png
+from ucfnet.data.formats import read_image, write_pfm
+from ucfnet.data.pairs import StereoPair
+from ucfnet.devices import resolve_device
+from ucfnet.errors import CheckpointError, InputFileError
+
+PathLike = str | os.PathLike[str]
+
+PREDICTIONS_TABLE = "predictions.parquet"
+
+PREDICTION_SCHEMA = pa.schema([
+    pa.field("pair_id", pa.string(), nullable=False),
+    pa.field("npz", pa.string(), nullable=False),  # relative to the store folder
+    pa.field("height", pa.int32(), nullable=False),
+    pa.field("width", pa.int32(), nullable=False),
+    pa.field("sigma_mean", pa.float32(), nullable=False),
+    pa.field("sigma_median", pa.float32(), nullable=False),
+    pa.field("area_mean", pa.float32(), nullable=True),  # null without an area net
+    pa.field("seconds", pa.float64(), nullable=False),
+])
+
+# Pair ids become file names; content hashes always match this.
+_SAFE_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+
+# Images must be in [0, 1]; a little slack for interpolation overshoot.
+_IMAGE_RANGE_SLACK = 1e-3
+
+
+@dataclass
+class Prediction:
+    """One pair's prediction at input resolution: disparity and σ in pixels, area probability in (0, 1)."""
+
+    disparity: np.ndarray
+    sigma: np.ndarray
+    area: np.ndarray | None = None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return tuple(self.disparity.shape)
+
+
+def file_stem(pair_id: str) -> str:
+    """The file name stem of a pair's outputs; a pair id that is not a safe file name is an error."""
+    if not _SAFE_ID.match(pair_id):
+        raise InputFileError(
+            f"pair id {pair_id!r} cannot name a file (expected letters, digits, '.', '_' or '-')"
+        )
+    return pair_id
+
+
+def _check_images(left: np.ndarray, right: np.ndarray, left_name: str, right_name: str) -> None:
+    for image, name in ((left, left_name), (right, right_name)):
+        if image.ndim != 3 or image.shape[2] != 3:
+            raise InputFileError(f"{name}: shape {image.shape} (expected an HxWx3 RGB image)")
+        peak = float(image.max()) if image.size else 0.0
+        if peak > 1.0 + _IMAGE_RANGE_SLACK or float(image.min()) < -_IMAGE_RANGE_SLACK:
+            raise InputFileError(
+                f"{name}: values reach {peak:g} (expected float RGB in [0, 1]; read images with"
+                " ucfnet.data.formats.read_image)"
+            )
+    if left.shape != right.shape:
+        raise InputFileError(
+            f"{left_name} is {left.shape[0]}x{left.shape[1]} but {right_name} is"
+            f" {right.shape[0]}x{right.shape[1]}; a stereo pair needs equal sizes"
+        )
+
+
+def _to_tensor(image: np.ndarray, device: torch.device) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32)).permute(2, 0, 1)[None].to(device)
+
+
+def _as_device(device: torch.device | str) -> torch.device:
+    return resolve_device(device) if isinstance(device, str) else device
+
+
+def predict_pair(
+    checkpoint: Checkpoint,
+    left: np.ndarray,
+    right: np.ndarray,
+    device: torch.device | str = "cpu",
+    *,
+    names: tuple[str, str] = ("left image", "right image"),
+) -> Prediction:
+    """Predict disparity, σ and (when the checkpoint has an area net) the area-level uncertainty.
+
+    ``left``/``right`` are float32 H×W×3 RGB in [0, 1]; ``names`` label them in error messages.
+    """
+    if checkpoint.stereo is None:
+        raise CheckpointError(f"checkpoint {checkpoint.path}: it holds no stereo network to predict with")
+    left, right = np.asarray(left, dtype=np.float32), np.asarray(right, dtype=np.float32)
+    _check_images(left, right, *names)
+    device = _as_device(device)
+    stereo = checkpoint.stereo.to(device).eval()
+    area_net = checkpoint.area.to(device).eval() if checkpoint.area is not None else None
+    with torch.inference_mode():
+        left_t, right_t = _to_tensor(left, device), _to_tensor(right, device)
+        output = stereo(left_t, right_t)
+        disparity, sigma = output["disparity"], output["uncertainty"]
+        area = area_net.probability(left_t, disparity, sigma) if area_net is not None else None
+    height, width = left.shape[:2]
+    for name, tensor in (("disparity", disparity), ("uncertainty", sigma), ("area", area)):
+        if tensor is not None and tuple(tensor.shape[-2:]) != (height, width):
+            raise CheckpointError(
+                f"checkpoint {checkpoint.path}: the network returned {name} of shape"
+                f" {tuple(tensor.shape)} for a {height}x{width} input (expected input resolution)"
+            )
+
+    def host(tensor: torch.Tensor) -> np.ndarray:
+        return tensor[0].float().cpu().numpy().astype(np.float32)
+
+    return Prediction(disparity=host(disparity), sigma=host(sigma), area=None if area is None else host(area))
+
+
+def _save_npz(path: Path, prediction: Prediction) -> None:
+    arrays = {"disparity": prediction.disparity.astype(np.float32), "sigma": prediction.sigma.astype(np.float16)}
+    if prediction.area is not None:
+        arrays["area"] = prediction.area.astype(np.float16)
+    np.savez_compressed(path, **arrays)
+
+
+def read_prediction(path: PathLike) -> Prediction:
+    """Read one ``<pair_id>.npz`` of a prediction store (arrays back as float32)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputFileError(f"{path}: file not found (expected a ucfnet prediction .npz)")
+    try:
+        with np.load(path) as archive:
+            arrays = {key: archive[key].astype(np.float32) for key in archive.files}
+    except (OSError, ValueError) as error:
+        raise InputFileError(f"{path}: unreadable ({error}); expected a ucfnet prediction .npz") from error
+    missing = {"disparity", "sigma"} - arrays.keys()
+    if missing:
+        raise InputFileError(f"{path}: missing array(s) {sorted(missing)} (expected disparity and sigma)")
+    shapes = {key: value.shape for key, value in arrays.items()}
+    if len(set(shapes.values())) != 1 or arrays["disparity"].ndim != 2:
+        raise InputFileError(f"{path}: arrays of shapes {shapes} (expected equal HxW maps)")
+    return Prediction(disparity=arrays["disparity"], sigma=arrays["sigma"], area=arrays.get("area"))
+
+
+def read_prediction_table(predictions_dir: PathLike) -> pd.DataFrame:
+    """Read and validate ``predictions.parquet`` of a prediction store."""
+    path = Path(predictions_dir) / PREDICTIONS_TABLE
+    if not path.is_file():
+        raise InputFileError(f"{path}: file not found (expected a prediction store written by predict_pairs)")
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowException, OSError) as error:
+        raise InputFileError(f"{path}: unreadable Parquet ({error})") from error
+    if not table.schema.equals(PREDICTION_SCHEMA):
+        raise InputFileError(f"{path}: schema {table.schema} differs from the prediction store schema")
+    return table.to_pandas()
+
+
+def predict_pairs(
+    checkpoint: Checkpoint,
+    pairs: Sequence[StereoPair],
+    out_dir: PathLike,
+    device: torch.device | str = "cpu",
+) -> pd.DataFrame:
+    """Predict every pair and write the prediction store ``out_dir`` (replaced as a whole)."""
+    device = _as_device(device)
+    stems = [file_stem(pair.pair_id) for pair in pairs]
+    if len(set(stems)) != len(stems):
+        raise InputFileError("pair list holds duplicate pair ids; each pair must appear once")
+    rows = []
+    with atomic_directory(out_dir) as tmp:
+        for pair, stem in zip(tqdm(pairs, desc="predict", unit="pair", disable=None), stems):
+            left, right = read_image(pair.left), read_image(pair.right)
+            start = time.perf_counter()
+            prediction = predict_pair(checkpoint, left, right, device, names=(str(pair.left), str(pair.right)))
+            seconds = time.perf_counter() - start
+            _save_npz(tmp / f"{stem}.npz", prediction)
+            rows.append({
+                "pair_id": pair.pair_id, "npz": f"{stem}.npz",
+                "height": prediction.shape[0], "width": prediction.shape[1],
+                "sigma_mean": float(prediction.sigma.mean()),
+                "sigma_median": float(np.median(prediction.sigma)),
+                "area_mean": None if prediction.area is None else float(prediction.area.mean()),
+                "seconds": seconds,
+            })
+        table = pa.Table.from_pylist(rows, schema=PREDICTION_SCHEMA)
+        pq.write_table(table, tmp / PREDICTIONS_TABLE)
+    return table.to_pandas()
+
+
+def infer_to_directory(
+    checkpoint_path: PathLike,
+    left_path: PathLike,
+    right_path: PathLike,
+    out_dir: PathLike,
+    device: torch.device | str = "auto",
+) -> dict[str, Path]:
+    """`ucfnet infer`: write disparity.pfm, uncertainty_pixel.pfm, uncertainty_area.pfm (with an
+    area net) and disparity.png into ``out_dir`` at input resolution; returns the written paths.
+
+    Each file is replaced atomically; other files already in ``out_dir`` are left alone.
+    """
+    device = _as_device(device)
+    left_path, right_path, out_dir = Path(left_path), Path(right_path), Path(out_dir)
+    left, right = read_image(left_path), read_image(right_path)
+    checkpoint = load_checkpoint(checkpoint_path, device)
+    prediction = predict_pair(checkpoint, left, right, device, names=(str(left_path), str(right_path)))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = {
+        "disparity": out_dir / "disparity.pfm",
+        "uncertainty_pixel": out_dir / "uncertainty_pixel.pfm",
+        "disparity_png": out_dir / "disparity.png",
+    }
+    write_pfm(written["disparity"], prediction.disparity)
+    write_pfm(written["uncertainty_pixel"], prediction.sigma)
+    area_path = out_dir / "uncertainty_area.pfm"
+    if prediction.area is not None:
+        written["uncertainty_area"] = area_path
+        write_pfm(area_path, prediction.area)
+    elif area_path.exists():
+        # A map left by an earlier checkpoint would pass for this one's.
+        area_path.unlink()
+    write_png(written["disparity_png"], colorize_disparity(prediction.disparity))
+    return written
+

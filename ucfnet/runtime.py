@@ -1,0 +1,70 @@
+"""What every stage does before its work: validate params, pin threads, seed, pick the device.
+
+Also the one place that turns a user-caused :class:`~ucfnet.errors.UCFNetError` into a single
+clear line on stderr and a non-zero exit, instead of a traceback.
+"""
+
+from __future__ import annotations
+
+import logging
+import random
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ucfnet.config import Params, load_params
+from ucfnet.devices import resolve_device
+from ucfnet.errors import UCFNetError
+
+DATA_ROOT = Path("data")
+MANIFEST_DIR = DATA_ROOT / "manifests"
+
+log = logging.getLogger("ucfnet")
+
+
+@dataclass(frozen=True)
+class StageContext:
+    """Validated params and the resolved runtime of one stage run."""
+
+    name: str
+    params: Params
+    device: torch.device
+    data_root: Path = DATA_ROOT
+
+
+def seed_everything(seed: int) -> None:
+    """Seed Python, NumPy and torch (data order is seeded separately by the training engine)."""
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def start_stage(name: str, params_path: str | Path = "params.yaml") -> StageContext:
+    """Validate params.yaml (before any work), then set threads, seeds and the device."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    params = load_params(params_path)
+    if params.common.num_threads:
+        torch.set_num_threads(params.common.num_threads)
+    seed_everything(params.common.seed)
+    device = resolve_device(params.common.device)
+    log.info("stage %s on %s (%d threads)", name, device, torch.get_num_threads())
+    return StageContext(name=name, params=params, device=device)
+
+
+def run_stage(main: Callable[[], None]) -> None:
+    """Run a stage's ``main``; a user-caused error becomes one line on stderr and exit code 2."""
+    try:
+        main()
+    except UCFNetError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def manifest_path(dataset_spec: str) -> Path:
+    """Where the manifests stage writes the manifest of a dataset spec."""
+    safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in dataset_spec)
+    return MANIFEST_DIR / f"{safe}.parquet"
