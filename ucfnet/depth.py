@@ -111,7 +111,9 @@ class EigenMetricsAccumulator:
     Images without a valid ground-truth pixel are counted in ``n_skipped`` and left out of the mean.
     """
 
-    def __init__(self, min_depth: float = 1e-3, max_depth: float | None = None, garg_crop: bool = False) -> None:
+    def __init__(
+        self, min_depth: float = 1e-3, max_depth: float | None = None, garg_crop: bool = False
+    ) -> None:
         self.min_depth, self.max_depth, self.garg_crop = min_depth, max_depth, garg_crop
         self._sums = dict.fromkeys(METRIC_NAMES, 0.0)
         self.n_images = 0
@@ -132,9 +134,8 @@ class EigenMetricsAccumulator:
 
     def result(self) -> dict[str, float]:
         """Mean of each metric over the images added (NaN when none had valid pixels), plus counts."""
-        means = {
-            name: (total / self.n_images if self.n_images else float("nan")) for name, total in self._sums.items()
-        }
+        count = self.n_images
+        means = {name: (total / count if count else float("nan")) for name, total in self._sums.items()}
         return {**means, "n_images": self.n_images, "n_skipped": self.n_skipped, "n_pixels": self.n_pixels}
 
 

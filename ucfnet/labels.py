@@ -129,7 +129,17 @@ def label_quality(label: np.ndarray, ground_truth: np.ndarray | None) -> dict[st
     return {**quality, "label_epe": metrics["epe"], "label_d1_all": metrics["d1_all"], "overlap": overlap}
 
 
-def _median_mean(values: np.ndarray) -> tuple[float, float]:
+def _as_stored(label: np.ndarray) -> tuple[np.ndarray, int]:
+    """The label as the KITTI PNG will hold it (same quantisation as ``write_kitti_disparity``), so
+    figures describe what is stored, and how many pixels had to be clipped."""
+    scaled = np.round(label.astype(np.float64) * KITTI_SCALE)
+    top = np.iinfo(np.uint16).max
+    n_clipped = int((scaled > top).sum())
+    stored = np.where(label > 0, np.clip(scaled, 1, top), 0) / KITTI_SCALE
+    return stored.astype(np.float32), n_clipped
+
+
+def _mean_median(values: np.ndarray) -> tuple[float, float]:
     values = values[np.isfinite(values)]
     if values.size == 0:
         return float("nan"), float("nan")
@@ -170,9 +180,7 @@ def write_round_labels(
             prediction = read_prediction(npz_path)
             uncertainty = filter_uncertainty(prediction, method)
             label = label_from_prediction(prediction, method, threshold)
-            n_clipped = int((label > KITTI_MAX_DISPARITY).sum())
-            # Quantise as the PNG will, so figures describe the label that is actually stored.
-            label = np.minimum(np.round(label * KITTI_SCALE) / KITTI_SCALE, KITTI_MAX_DISPARITY).astype(np.float32)
+            label, n_clipped = _as_stored(label)
             name = f"{file_stem(pair.pair_id)}.png"
             write_kitti_disparity(tmp / name, label)
             ground_truth = None
@@ -185,8 +193,8 @@ def write_round_labels(
                     )
             quality = label_quality(label, ground_truth)
             kept = label > 0
-            kept_mean, kept_median = _median_mean(uncertainty[kept])
-            all_mean, all_median = _median_mean(uncertainty.ravel())
+            kept_mean, kept_median = _mean_median(uncertainty[kept])
+            all_mean, all_median = _mean_median(uncertainty.ravel())
             rows.append({
                 "pair_id": pair.pair_id, "round": round_name, "filter": method, "threshold": float(threshold),
                 "height": label.shape[0], "width": label.shape[1],

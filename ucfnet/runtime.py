@@ -17,11 +17,15 @@ import numpy as np
 import torch
 
 from ucfnet.config import Params, load_params
+from ucfnet.data.manifest import read_manifest
+from ucfnet.data.pairs import StereoPair
+from ucfnet.data.specs import manifest_path, spec_name
 from ucfnet.devices import resolve_device
-from ucfnet.errors import UCFNetError
+from ucfnet.errors import DatasetError, UCFNetError
 
 DATA_ROOT = Path("data")
-MANIFEST_DIR = DATA_ROOT / "manifests"
+RUNS = Path("runs")
+METRICS = Path("metrics")
 
 log = logging.getLogger("ucfnet")
 
@@ -64,7 +68,23 @@ def run_stage(main: Callable[[], None]) -> None:
         raise SystemExit(2) from None
 
 
-def manifest_path(dataset_spec: str) -> Path:
-    """Where the manifests stage writes the manifest of a dataset spec."""
-    safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in dataset_spec)
-    return MANIFEST_DIR / f"{safe}.parquet"
+def dataset_pairs(spec: str, data_root: Path = DATA_ROOT) -> list[StereoPair]:
+    """The pairs of a dataset spec, read through the manifest the ``manifests`` stage wrote."""
+    path = manifest_path(spec_name(spec), data_root)
+    if not path.is_file():
+        raise DatasetError(f"dataset {spec!r} has no manifest at {path}; run `dvc repro manifests` first")
+    return read_manifest(path)
+
+
+def target_pairs(params: Params, data_root: Path = DATA_ROOT) -> list[StereoPair]:
+    """Every adaptation target pair (``targets`` in params), each pair once."""
+    pairs: dict[str, StereoPair] = {}
+    for spec in params.targets:
+        for pair in dataset_pairs(spec, data_root):
+            pairs.setdefault(pair.pair_id, pair)
+    return list(pairs.values())
+
+
+def round_dir(round_name: str) -> Path:
+    """Folder of one adaptation round's outputs."""
+    return RUNS / "rounds" / round_name

@@ -152,22 +152,25 @@ def _validate_ground_truth(pairs: list[StereoPair]) -> None:
 
 
 def _scan_builtin(name: str, data_root: Path, validate_gt: bool) -> ScanResult:
+    manifest = manifest_path(name, data_root)
+    if manifest.is_file() and builtin_dir(name, data_root).is_dir():
+        return ScanResult(read_manifest(manifest))
+    return ScanResult(scan_builtin_folder(name, data_root, validate_gt))
+
+
+def scan_builtin_folder(name: str, data_root: Path, validate_gt: bool = True) -> list[StereoPair]:
+    """Scan a built-in dataset's folder itself (ignoring any manifest); the prepare step uses this."""
     folder = builtin_dir(name, data_root)
     if not folder.is_dir():
         raise DatasetError(
             f"built-in dataset {name!r} is not prepared: {folder} not found. Run the prepare stage"
             " first (`dvc repro prepare`, or ucfnet.data.prepare.prepare_builtin_datasets)"
         )
-    manifest = manifest_path(name, data_root)
-    if manifest.is_file():
-        return ScanResult(read_manifest(manifest))
     pairs = _scan_scenes(folder, name, require_gt=True)
-    if not pairs:
-        raise DatasetError(f"built-in dataset {name!r}: {folder} holds no scenes; rerun the prepare stage")
     _check_unique(pairs, name)
     if validate_gt:
         _validate_ground_truth(pairs)
-    return ScanResult(pairs)
+    return pairs
 
 
 def _domain(kind: str) -> str:

@@ -20,11 +20,10 @@ below hold them at indices 0..4. Channel plan (c_i = the ResNet-34 stage widths,
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from ucfnet.errors import ConfigError
-from ucfnet.models.conv_blocks import conv_bn_relu
+from ucfnet.models.conv_blocks import conv_bn_relu, resize_bilinear
 from ucfnet.models.fold_aspp import FoldASPP
 from ucfnet.models.gates import GateUnit
 from ucfnet.models.inputs import (
@@ -42,10 +41,6 @@ INPUT_MULTIPLE = 32
 HIDDEN_CHANNELS = 64
 
 
-def _upsample_to(x: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
-    return F.interpolate(x, size=reference.shape[-2:], mode="bilinear", align_corners=False)
-
-
 class AreaUncertaintyNet(nn.Module):
     """Two ResNet-34 encoders (image; σ and disparity), fusion blocks, gated main + residual decoders.
 
@@ -55,7 +50,9 @@ class AreaUncertaintyNet(nn.Module):
     numerically stable BCE; :meth:`probability` returns U_area in (0, 1).
     """
 
-    def __init__(self, width: float = 1.0, disparity_scale: float = 192.0, uncertainty_scale: float = 1.0) -> None:
+    def __init__(
+        self, width: float = 1.0, disparity_scale: float = 192.0, uncertainty_scale: float = 1.0
+    ) -> None:
         super().__init__()
         for name, value in (("width", width), ("disparity_scale", disparity_scale),
                             ("uncertainty_scale", uncertainty_scale)):
@@ -91,9 +88,9 @@ class AreaUncertaintyNet(nn.Module):
         check_map_batch(disparity, "disparity", batch, height, width)
         check_map_batch(sigma, "sigma", batch, height, width)
         image = imagenet_normalize(left)
-        cues = torch.stack(
-            [torch.log1p(sigma.clamp_min(0) / self.uncertainty_scale), disparity / self.disparity_scale], dim=1
-        )
+        # E_U sees [σ, disparity] in that order ("pixel-level uncertainty and predicted disparity")
+        sigma_cue = torch.log1p(sigma.clamp_min(0) / self.uncertainty_scale)
+        cues = torch.stack([sigma_cue, disparity / self.disparity_scale], dim=1)
         return image, cues.to(image.dtype)
 
     def forward_with_gates(
@@ -115,14 +112,15 @@ class AreaUncertaintyNet(nn.Module):
         residual = gate[:, 1:] * transitions[-1]
         gates = [gate]
         for i in range(len(fused) - 2, -1, -1):
-            main_up = _upsample_to(main, fused[i])
+            size_i = fused[i].shape[-2:]
+            main_up = resize_bilinear(main, size_i)
             gate = self.gates[i](torch.cat([fused[i], main_up], dim=1))
             main = self.main_decoder[i](gate[:, :1] * transitions[i] + main_up)
-            residual = torch.cat([gate[:, 1:] * transitions[i], _upsample_to(residual, fused[i])], dim=1)
+            residual = torch.cat([gate[:, 1:] * transitions[i], resize_bilinear(residual, size_i)], dim=1)
             gates.append(gate)
 
         logits = self.head(torch.cat([residual, main], dim=1)) + main
-        logits = F.interpolate(logits, size=image.shape[-2:], mode="bilinear", align_corners=False)
+        logits = resize_bilinear(logits, image.shape[-2:])
         gate_values = torch.stack(gates[::-1], dim=1).flatten(2)
         return crop_to(logits, size)[:, 0], gate_values
 

@@ -36,13 +36,13 @@ class FoldASPP(nn.Module):
         branch = max(8, folded // 4)
         self.reduce = conv_bn_relu(in_channels, reduced)
         self.branches = nn.ModuleList(
-            [conv_bn_relu(folded, branch, kernel_size=1)]
+            [conv_bn_relu(folded, branch, kernel=1)]
             + [conv_bn_relu(folded, branch, dilation=rate) for rate in rates]
         )
         # image-level branch: its input is 1×1, where batch norm breaks at batch size 1, so no norm
         self.image_pool = nn.Sequential(nn.Conv2d(folded, branch, 1), nn.ReLU(inplace=True))
-        self.fuse = conv_bn_relu(branch * (len(rates) + 2), folded, kernel_size=1)
-        self.project = conv_bn_relu(reduced, out_channels, kernel_size=1)
+        self.fuse = conv_bn_relu(branch * (len(rates) + 2), folded, kernel=1)
+        self.project = conv_bn_relu(reduced, out_channels, kernel=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         reduced, size = pad_to_multiple(self.reduce(x), FOLD_FACTOR)

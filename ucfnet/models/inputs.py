@@ -31,7 +31,8 @@ def check_map_batch(value: torch.Tensor, name: str, batch: int, height: int, wid
     """Raise unless ``value`` is a (B,H,W) tensor matching the image batch."""
     if not isinstance(value, torch.Tensor) or tuple(value.shape) != (batch, height, width):
         shape = tuple(value.shape) if hasattr(value, "shape") else type(value).__name__
-        raise InvalidInputError(f"{name} must have shape {(batch, height, width)} (B,H,W of the image), got {shape}")
+        expected = (batch, height, width)
+        raise InvalidInputError(f"{name} must have shape {expected} (B,H,W of the image), got {shape}")
 
 
 def check_same_shape(**arrays: object) -> None:

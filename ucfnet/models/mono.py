@@ -9,11 +9,10 @@ and a full-resolution sigmoid output scaled to (MIN_DEPTH, max_depth) metres.
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from ucfnet.errors import ConfigError
-from ucfnet.models.conv_blocks import conv_bn_relu
+from ucfnet.models.conv_blocks import conv_bn_relu, resize_bilinear
 from ucfnet.models.inputs import check_image_batch, crop_to, imagenet_normalize, pad_to_multiple
 from ucfnet.models.resnet import ResNet34Encoder, scaled_channels
 
@@ -26,22 +25,20 @@ COARSE_DEPTH_STAGES = (1, 2, 3)
 MIN_DEPTH = 1e-3
 
 
-def _upsample_to(x: torch.Tensor, size: torch.Size | tuple[int, int]) -> torch.Tensor:
-    return F.interpolate(x, size=size, mode="bilinear", align_corners=False)
-
-
 class DecoderStage(nn.Module):
     """Upsample to the skip's size, conv, concatenate skip (and coarse depth), conv."""
 
-    def __init__(self, in_channels: int, skip_channels: int, out_channels: int, with_coarse_depth: bool) -> None:
+    def __init__(
+        self, in_channels: int, skip_channels: int, out_channels: int, with_coarse_depth: bool
+    ) -> None:
         super().__init__()
         self.up_conv = conv_bn_relu(in_channels, out_channels)
         extra = 1 if with_coarse_depth else 0
         self.merge = conv_bn_relu(out_channels + skip_channels + extra, out_channels)
 
     def forward(self, x: torch.Tensor, size: torch.Size, extras: list[torch.Tensor]) -> torch.Tensor:
-        x = self.up_conv(_upsample_to(x, size))
-        return self.merge(torch.cat([x, *[_upsample_to(e, size) for e in extras]], dim=1))
+        x = self.up_conv(resize_bilinear(x, size))
+        return self.merge(torch.cat([x, *[resize_bilinear(e, size) for e in extras]], dim=1))
 
 
 class MonoDepthNet(nn.Module):
@@ -56,22 +53,25 @@ class MonoDepthNet(nn.Module):
         self.config = {"width": float(width), "max_depth": float(max_depth)}
         self.max_depth = float(max_depth)
         self.encoder = ResNet34Encoder(in_channels=3, width=width)
-        skips = list(self.encoder.channels[-2::-1]) + [0]  # 1/16, 1/8, 1/4, 1/2, none at full size
+        skips = [*self.encoder.channels[-2::-1], 0]  # 1/16, 1/8, 1/4, 1/2, none at full size
         decoder = [scaled_channels(c, width) for c in DECODER_CHANNELS]
         previous = self.encoder.channels[-1]
         stages = []
         for index, (skip, channels) in enumerate(zip(skips, decoder)):
-            stages.append(DecoderStage(previous, skip, channels, with_coarse_depth=index - 1 in COARSE_DEPTH_STAGES))
+            with_coarse = index - 1 in COARSE_DEPTH_STAGES
+            stages.append(DecoderStage(previous, skip, channels, with_coarse_depth=with_coarse))
             previous = channels
         self.stages = nn.ModuleList(stages)
-        self.coarse_heads = nn.ModuleDict({str(i): nn.Conv2d(decoder[i], 1, 3, padding=1) for i in COARSE_DEPTH_STAGES})
+        self.coarse_heads = nn.ModuleDict(
+            {str(i): nn.Conv2d(decoder[i], 1, 3, padding=1) for i in COARSE_DEPTH_STAGES}
+        )
         self.head = nn.Conv2d(decoder[-1], 1, 3, padding=1)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         check_image_batch(image, "image")
         x, size = pad_to_multiple(imagenet_normalize(image), INPUT_MULTIPLE)
         features = self.encoder(x)
-        skips = features[-2::-1] + [None]
+        skips = [*features[-2::-1], None]
         out = features[-1]
         coarse: list[torch.Tensor] = []
         for index, (stage, skip) in enumerate(zip(self.stages, skips)):
@@ -79,6 +79,8 @@ class MonoDepthNet(nn.Module):
             extras = ([] if skip is None else [skip]) + coarse
             out = stage(out, target_size, extras)
             # coarse depths are normalised by max_depth (in (0,1)) so they enter on the features' scale
-            coarse = [torch.sigmoid(self.coarse_heads[str(index)](out))] if index in COARSE_DEPTH_STAGES else []
+            coarse = []
+            if index in COARSE_DEPTH_STAGES:
+                coarse = [torch.sigmoid(self.coarse_heads[str(index)](out))]
         depth = MIN_DEPTH + (self.max_depth - MIN_DEPTH) * torch.sigmoid(self.head(out))
         return crop_to(depth, size)[:, 0]

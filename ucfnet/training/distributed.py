@@ -41,7 +41,8 @@ def _env_int(name: str, default: int) -> int:
     try:
         return int(raw)
     except ValueError as exc:
-        raise ConfigError(f"environment variable {name}={raw!r} must be an integer (set by torchrun)") from exc
+        raise ConfigError(f"environment variable {name}={raw!r} must be an integer (torchrun sets it)") \
+            from exc
 
 
 def context_from_env() -> DistributedContext:

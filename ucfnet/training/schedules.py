@@ -73,7 +73,7 @@ def lr_at(step: int, base_lr: float, total_steps: int, milestones: Sequence[floa
 def epochs_to_steps(epochs: float, n_items: int, global_batch: int) -> int:
     """Optimiser steps that cover ``epochs`` passes over ``n_items`` at ``global_batch`` items a step."""
     if n_items <= 0:
-        raise ConfigError(f"epochs_to_steps: the dataset is empty (n_items={n_items}); expected items to train on")
+        raise ConfigError(f"epochs_to_steps: n_items is {n_items}; expected a non-empty dataset")
     if global_batch <= 0:
         raise ConfigError(f"epochs_to_steps: global_batch must be positive, got {global_batch}")
     return math.ceil(epochs * n_items / global_batch)

@@ -1,0 +1,73 @@
+"""The ``ucfnet`` console script: ``ucfnet infer`` and ``ucfnet evaluate``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from ucfnet.errors import UCFNetError
+
+
+def _infer(args: argparse.Namespace) -> None:
+    from ucfnet.inference import infer_to_directory
+
+    written = infer_to_directory(args.checkpoint, args.left, args.right, args.out, device=args.device)
+    for name, path in written.items():
+        print(f"{name:>18}: {path}")
+
+
+def _evaluate(args: argparse.Namespace) -> None:
+    from ucfnet.evaluation import evaluate_checkpoint, format_metrics_table
+
+    result = evaluate_checkpoint(
+        args.checkpoint, args.dataset, args.data_root, device=args.device, non_occluded=args.non_occluded
+    )
+    print(format_metrics_table(result))
+    if args.json is not None:
+        result.to_json(args.json)
+        print(f"metrics written to {args.json}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (exposed for tests and docs)."""
+    parser = argparse.ArgumentParser(prog="ucfnet", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    infer = sub.add_parser("infer", help="disparity and uncertainty maps for one stereo pair")
+    infer.add_argument("--checkpoint", required=True, type=Path, help="a ucfnet checkpoint (.pt)")
+    infer.add_argument("left", type=Path, help="left image")
+    infer.add_argument("right", type=Path, help="right image")
+    infer.add_argument("--out", required=True, type=Path, help="output folder")
+    infer.add_argument("--device", default="auto", help="auto, cpu or cuda:N (default: auto)")
+    infer.set_defaults(run=_infer)
+
+    evaluate = sub.add_parser("evaluate", help="EPE, D1, bad-1/2/3 of a checkpoint on a labelled dataset")
+    evaluate.add_argument("--checkpoint", required=True, type=Path, help="a ucfnet checkpoint (.pt)")
+    evaluate.add_argument(
+        "--dataset", required=True,
+        help="dataset spec: middlebury:DIR, eth3d:DIR, kitti2015:DIR, kitti2012:DIR, sceneflow:DIR, "
+        "synthetic-target, middlebury-motorcycle, …",
+    )
+    evaluate.add_argument("--json", type=Path, default=None, help="also write the metrics as JSON here")
+    evaluate.add_argument("--data-root", type=Path, default=Path("data"), help="where built-in datasets live")
+    evaluate.add_argument("--non-occluded", action="store_true", help="score non-occluded pixels only")
+    evaluate.add_argument("--device", default="auto", help="auto, cpu or cuda:N (default: auto)")
+    evaluate.set_defaults(run=_evaluate)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; user-caused errors print one line and return exit code 2."""
+    args = build_parser().parse_args(argv)
+    try:
+        args.run(args)
+    except UCFNetError as exc:
+        print(f"ucfnet {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
