@@ -10,8 +10,10 @@ stages:
     params:
       - prepare
     outs:
-      - data/synthetic
-      - data/middlebury-motorcycle
+      - data/synthetic:
+          persist: true
+      - data/middlebury-motorcycle:
+          persist: true
 
   manifests:
     desc: Resolve every dataset spec in params into a Parquet manifest.
@@ -28,7 +30,8 @@ stages:
       - evaluate.targets
       - prepare.target_test_pairs
     outs:
-      - data/manifests
+      - data/manifests:
+          persist: true
 
   pretrain:
     desc: Train UCFNet on the source domain (switch training ReLU → Mish), then the refinement alone.
@@ -46,7 +49,8 @@ stages:
       - model
       - pretrain
     outs:
-      - runs/pretrain/model.pt
+      - runs/pretrain/model.pt:
+          persist: true
       - runs/pretrain/live:
           cache: false
     metrics:
@@ -70,7 +74,8 @@ stages:
       - area_model
       - area_net
     outs:
-      - runs/area_net/model.pt
+      - runs/area_net/model.pt:
+          persist: true
       - runs/area_net/live:
           cache: false
     metrics:
@@ -96,7 +101,8 @@ stages:
         - common.num_threads
         - rounds.${key}.input_model
       outs:
-        - runs/rounds/${key}/predictions
+        - runs/rounds/${key}/predictions:
+            persist: true
       metrics:
         - metrics/rounds/${key}/predict.json:
             cache: false
@@ -116,7 +122,8 @@ stages:
         - rounds.${key}.filter
         - rounds.${key}.threshold
       outs:
-        - runs/rounds/${key}/labels
+        - runs/rounds/${key}/labels:
+            persist: true
       metrics:
         - metrics/rounds/${key}/labels.json:
             cache: false
@@ -150,7 +157,8 @@ stages:
         - area_net.delta
         - pretrain.loss_weights
       outs:
-        - runs/rounds/${key}/model.pt
+        - runs/rounds/${key}/model.pt:
+            persist: true
         - runs/rounds/${key}/live:
             cache: false
       metrics:
@@ -168,7 +176,8 @@ stages:
     params:
       - iterate
     outs:
-      - runs/iterate
+      - runs/iterate:
+          persist: true
     metrics:
       - metrics/iterate.json:
           cache: false
@@ -190,7 +199,8 @@ stages:
       - common
       - mono
     outs:
-      - runs/mono
+      - runs/mono:
+          persist: true
     metrics:
       - metrics/mono.json:
           cache: false
@@ -217,7 +227,8 @@ stages:
       - common.num_threads
       - evaluate
     outs:
-      - runs/evaluate
+      - runs/evaluate:
+          persist: true
       - docs/report:
           cache: false
     metrics:

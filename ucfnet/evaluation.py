@@ -339,25 +339,3 @@ class _Example:
     predictions: dict[str, Any] = field(default_factory=dict)
 
 
-@dataclass
-class _CurveAverage:
-    """Per-image sparsification curves of one target, averaged over images."""
-
-    removed: np.ndarray | None = None
-    sums: dict[str, np.ndarray] = field(default_factory=dict)
-    counts: dict[str, int] = field(default_factory=dict)
-
-    def add(self, source: str, removed: np.ndarray, error: np.ndarray) -> None:
-        if self.removed is None:
-            self.removed = np.asarray(removed, dtype=np.float64)
-        error = np.nan_to_num(np.asarray(error, dtype=np.float64), nan=0.0)
-        self.sums[source] = self.sums.get(source, 0.0) + error
-        self.counts[source] = self.counts.get(source, 0) + 1
-
-    def curves(self) -> dict[str, CurveData]:
-        out = {}
-        for source in SOURCE_LABELS:
-            if source in self.sums:
-                error = self.sums[source] / self.counts[source]
-                out[source] = CurveData(self.removed, error, curve_auc(self.removed, error))
-        return out

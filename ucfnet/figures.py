@@ -11,6 +11,7 @@ import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -21,6 +22,9 @@ import numpy as np  # noqa: E402
 
 from ucfnet.atomic import atomic_path  # noqa: E402
 
+if TYPE_CHECKING:
+    from ucfnet.sparsification import SparsificationCurve
+
 DPI = 100
 
 
@@ -30,15 +34,6 @@ class Panel:
 
     title: str
     image: np.ndarray
-
-
-@dataclass
-class CurveData:
-    """One line of a sparsification plot: removed fraction (x), error (y), and its AUC."""
-
-    removed: np.ndarray
-    error: np.ndarray
-    auc: float
 
 
 def _save(fig: plt.Figure, path: str | os.PathLike[str]) -> Path:
@@ -74,9 +69,9 @@ def example_grid(
 
 
 def sparsification_figure(
-    path: str | os.PathLike[str], curves: Mapping[str, Mapping[str, CurveData]], ylabel: str = "D1_all (%)"
+    path: str | os.PathLike[str], curves: Mapping[str, Mapping[str, SparsificationCurve]], ylabel: str = "D1_all (%)"
 ) -> Path:
-    """One axes per target, one line per uncertainty source, the AUC in the legend."""
+    """One axes per target, one line per uncertainty source (legend label → curve), AUC in the legend."""
     if not curves:
         raise ValueError("sparsification_figure needs at least one target")
     n = len(curves)
@@ -84,7 +79,7 @@ def sparsification_figure(
     for ax, (target, per_source) in zip(axes.flat, curves.items()):
         for source, curve in per_source.items():
             style = "--" if source == "oracle" else "-"
-            ax.plot(100.0 * np.asarray(curve.removed), curve.error, style, marker=".",
+            ax.plot(100.0 * np.asarray(curve.fractions), curve.values, style, marker=".",
                     label=f"{source} (AUC {curve.auc:.3f})")
         ax.set_title(target)
         ax.set_xlabel("pixels removed, most uncertain first (%)")

@@ -124,6 +124,7 @@ class _Layer:
     texture_affine: np.ndarray    # (2, 3): image (x, y, 1) → texture (u, v)
     plane: tuple[float, float, float]  # d = a·x + b·y + c
     mask: np.ndarray | None       # (H, canvas width) float32 in {0, 1}; None covers everything
+    box: tuple[float, float, float, float] | None = None  # mask's (x0, y0, x1, y1) in the left view
 
 
 # ------------------------------------------------------------------------------- textures
@@ -298,37 +299,52 @@ def _scene_layers(rng: np.random.Generator, style: DomainStyle, height: int, wid
         slant = style.max_slant if rng.uniform() < style.slanted_probability else 0.0
         texture = _texture(rng, style)
         objects.append(_Layer(texture, _texture_affine(rng, texture),
-                              _fit_plane(rng, centre_d, slant, box, (lo, hi)), mask))
+                              _fit_plane(rng, centre_d, slant, box, (lo, hi)), mask, box))
     # Painter's order: far (small disparity) first.
     objects.sort(key=lambda layer: layer.plane[2] + layer.plane[0] * width / 2 + layer.plane[1] * height / 2)
     return layers + objects
 
 
+def _view_window(layer: _Layer, height: int, width: int, right: bool) -> tuple[slice, slice]:
+    """Rows and columns of a view the layer can cover (the whole view for unmasked layers)."""
+    if layer.box is None:
+        return slice(0, height), slice(0, width)
+    x0, y0, x1, y1 = layer.box
+    if right:
+        a, b, c = layer.plane
+        corners = [a * x + b * y + c for x in (x0, x1) for y in (y0, y1)]
+        x0, x1 = x0 - max(corners), x1 - min(corners)
+    columns = slice(max(0, int(math.floor(x0)) - 2), min(width, int(math.ceil(x1)) + 3))
+    return slice(int(y0), int(y1) + 1), columns
+
+
 def _render_view(layers: list[_Layer], height: int, width: int, right: bool) -> tuple[np.ndarray, ...]:
     """Composite the layers for one view: image, disparity and the index of the visible layer."""
-    xs = np.broadcast_to(np.arange(width, dtype=np.float32)[None, :], (height, width))
-    ys = np.broadcast_to(np.arange(height, dtype=np.float32)[:, None], (height, width))
     image = np.zeros((height, width, 3), np.float32)
     disparity = np.zeros((height, width), np.float32)
     visible = np.zeros((height, width), np.int16)
     for index, layer in enumerate(layers):
+        rows, columns = _view_window(layer, height, width, right)
+        if columns.start >= columns.stop:
+            continue
+        ys, xs = np.mgrid[rows, columns].astype(np.float32)
         a, b, c = layer.plane
         # Left-view x of the surface point each pixel of this view sees on this layer.
         source_x = ((xs + b * ys + c) / (1.0 - a)).astype(np.float32) if right else xs
         if layer.mask is None:
-            covered = np.ones((height, width), bool)
+            covered = np.ones(xs.shape, bool)
         elif right:
-            covered = cv2.remap(layer.mask, source_x, ys.astype(np.float32), cv2.INTER_LINEAR,
+            covered = cv2.remap(layer.mask, source_x, ys, cv2.INTER_LINEAR,
                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0.5
         else:
-            covered = layer.mask[:, :width] > 0.5
+            covered = layer.mask[rows, columns] > 0.5
         A = layer.texture_affine
         u = (A[0, 0] * source_x + A[0, 1] * ys + A[0, 2]).astype(np.float32)
         v = (A[1, 0] * source_x + A[1, 1] * ys + A[1, 2]).astype(np.float32)
         colour = cv2.remap(layer.texture, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
-        image[covered] = colour[covered]
-        disparity[covered] = (a * source_x + b * ys + c)[covered]
-        visible[covered] = index
+        image[rows, columns][covered] = colour[covered]
+        disparity[rows, columns][covered] = (a * source_x + b * ys + c)[covered]
+        visible[rows, columns][covered] = index
     return image, disparity, visible
 
 

@@ -1,0 +1,29 @@
+"""DVC stage `iterate`: the round ledger (one Parquet table) and the model downstream stages use."""
+
+from __future__ import annotations
+
+import shutil
+
+from ucfnet.atomic import atomic_path
+from ucfnet.ledger import RoundOutputs, build_ledger, ledger_summary, write_json, write_ledger
+from ucfnet.runtime import METRICS, RUNS, round_dir, run_stage, start_stage, target_pairs
+
+
+def main() -> None:
+    ctx = start_stage("iterate")
+    params = ctx.params
+    rounds = [
+        RoundOutputs(name, round_dir(name) / "labels", METRICS / "rounds" / name / "predict.json")
+        for name in params.round_names
+    ]
+    ledger = build_ledger(rounds, target_pairs(params))
+    out_dir = RUNS / "iterate"
+    write_ledger(ledger, out_dir / "ledger.parquet")
+    final = params.final_round
+    with atomic_path(out_dir / "model.pt") as tmp:
+        shutil.copyfile(round_dir(final) / "model.pt", tmp)
+    write_json(METRICS / "iterate.json", {"final_round": final, "rounds": ledger_summary(ledger)})
+
+
+if __name__ == "__main__":
+    run_stage(main)
