@@ -89,9 +89,10 @@ def _encoded_image(disparity: np.ndarray, sigma: np.ndarray) -> np.ndarray:
 
 def _store(tmp_path: Path) -> tuple[Path, list[StereoPair], dict[str, np.ndarray]]:
     """Three pairs: 'mixed' with GT (one label ≥ 256), 'tunnel' (every σ high), 'nogt' without GT."""
-    rng = np.random.default_rng(0)
+    disparity = np.full((H, W), 30.0)
+    disparity[2, :3] = (290.0, 270.0, 100.0)  # two labels beyond the KITTI range
     # quantise to what an 8-bit PNG can carry so expected values are exact
-    disparity = np.round(rng.uniform(20, 280, (H, W)) / 300 * 255) / 255 * 300
+    disparity = np.round(disparity / 300 * 255) / 255 * 300
     sigma = np.full((H, W), 0.4)
     sigma[0, :3] = 1.6
     cases = {"mixed": (disparity, sigma), "tunnel": (disparity, np.full((H, W), 1.8)), "nogt": (disparity, sigma)}
@@ -137,12 +138,12 @@ def test_round_labels_png_round_trip_and_table(tmp_path):
     assert mixed["n_clipped"] == int((kept & (truth["disparity"] >= 256)).sum()) > 0
     assert mixed["uncertainty_kept_mean"] == pytest.approx(0.4, abs=1e-2)
     assert mixed["uncertainty_all_median"] == pytest.approx(0.4, abs=1e-2)
-    # outliers: the planted 10 px error and every clipped label (its GT is far above 256)
+    # outliers: the planted 10 px error and both clipped labels (their GT is far above 256)
     gt = truth["gt"]
     labelled_valid = kept & np.isfinite(gt)
     error = np.abs(expected - gt)[labelled_valid]
     outliers = (error > 3) & (error > 0.05 * gt[labelled_valid])
-    assert outliers.sum() == 1 + mixed["n_clipped"]
+    assert mixed["n_clipped"] == 2 and outliers.sum() == 3
     assert mixed["overlap"] == pytest.approx(labelled_valid.sum() / (H * W - 1))
     assert mixed["label_d1_all"] == pytest.approx(100.0 * outliers.mean())
     assert mixed["label_epe"] == pytest.approx(error.mean(), abs=1 / 256)

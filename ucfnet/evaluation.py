@@ -23,12 +23,17 @@ import torch
 from tqdm import tqdm
 
 from ucfnet.atomic import atomic_directory, atomic_write_text
+from ucfnet.baselines import network_lrc, sgbm_disparity
 from ucfnet.checkpoints import Checkpoint, load_checkpoint
+from ucfnet.colorize import colorize_disparity, colorize_error, colorize_uncertainty
 from ucfnet.data.formats import read_disparity, read_image, read_occlusion_mask
 from ucfnet.data.pairs import StereoPair, nonoccluded_mask_path
-from ucfnet.data.specs import resolve_dataset, spec_name
+from ucfnet.data.specs import resolve_dataset
 from ucfnet.devices import resolve_device
-from ucfnet.errors import DatasetError, InputFileError
+from ucfnet.errors import ConfigError, DatasetError, InputFileError
+from ucfnet.figures import Panel, example_grid, rounds_figure, sparsification_figure
+from ucfnet.inference import predict_pair
+from ucfnet.labels import read_label_table
 from ucfnet.metrics import ErrorCounts, error_counts, headline_metric, valid_ground_truth
 from ucfnet.report import (
     METRIC_LABELS,
@@ -44,6 +49,7 @@ from ucfnet.report import (
     sparsification_table,
     write_report,
 )
+from ucfnet.sparsification import SparsificationCurve, oracle_curve, sparsification_curve
 
 METRIC_KEYS = ("epe", "d1_all", "bad1", "bad2", "bad3")
 
@@ -207,8 +213,6 @@ def evaluate_pairs(
     Ground truth at or beyond the network's ``max_disp`` is excluded (the project's valid-pixel
     convention). ``on_prediction`` lets the caller reuse each prediction (curves, figures).
     """
-    from ucfnet.inference import predict_pair
-
     max_disp = _max_disp(checkpoint)
     total = ErrorCounts()
     rows = []
@@ -339,3 +343,315 @@ class _Example:
     predictions: dict[str, Any] = field(default_factory=dict)
 
 
+@dataclass
+class _PixelPool:
+    """Valid ground-truth pixels of one target, pooled over its images, for the sparsification
+    curves: our prediction, SGBM's, and every uncertainty source's values at the same pixels."""
+
+    gt: list[np.ndarray] = field(default_factory=list)
+    pred: list[np.ndarray] = field(default_factory=list)
+    sgbm_pred: list[np.ndarray] = field(default_factory=list)
+    uncertainty: dict[str, list[np.ndarray]] = field(default_factory=dict)
+
+    def add(self, source: str, values: np.ndarray) -> None:
+        self.uncertainty.setdefault(source, []).append(np.asarray(values, dtype=np.float32))
+
+    def curves(self, steps: int) -> dict[str, SparsificationCurve]:
+        """Curves keyed like :data:`SOURCE_LABELS` (D1_all after removing the most uncertain first)."""
+        if not self.gt:
+            return {}
+        gt, pred = np.concatenate(self.gt), np.concatenate(self.pred)
+        out = {}
+        for source in SOURCE_LABELS:
+            if source == "oracle":
+                out[source] = oracle_curve(pred, gt, steps=steps)
+            elif source in self.uncertainty:
+                ranked_pred = np.concatenate(self.sgbm_pred) if source == "sgbm_lrc" else pred
+                out[source] = sparsification_curve(
+                    ranked_pred, gt, np.concatenate(self.uncertainty[source]), "d1", steps
+                )
+        return out
+
+
+def _check_sgbm_fits(settings: SparsificationSettings, pair: StereoPair) -> None:
+    # OpenCV refuses (with an opaque message) images not wider than its disparity range.
+    if pair.width - settings.sgbm_num_disparities <= settings.sgbm_block_size // 2:
+        raise ConfigError(
+            f"evaluate.sgbm_num_disparities={settings.sgbm_num_disparities} is too large for {pair.left}"
+            f" ({pair.width} px wide); SGBM needs width − num_disparities > block_size/2"
+        )
+
+
+def _model_for_round(models: Mapping[str, Path], round_name: str) -> str | None:
+    """The model adapted in a round: named like the round, or ``round <name>``."""
+    for name in (round_name, f"round {round_name}"):
+        if name in models:
+            return name
+    return None
+
+
+def _pooled_over(rows: Sequence[dict[str, Any]], pair_ids: set[str], key: str) -> float:
+    """Pixel-pooled metric over the per-pair rows whose pair is in ``pair_ids`` (exact for d1/bad-k:
+    each per-pair percent is 100·count/n, so Σ percent·n / Σ n is the pooled percent)."""
+    chosen = [r for r in rows if r["pair_id"] in pair_ids and r["n_pixels"] > 0]
+    total = sum(r["n_pixels"] for r in chosen)
+    if total == 0:
+        return float("nan")
+    return sum(r[key] * r["n_pixels"] for r in chosen) / total
+
+
+def _weighted_mean(values: pd.Series, weights: pd.Series) -> float | None:
+    finite = np.isfinite(values.to_numpy(dtype=float)) & (weights.to_numpy(dtype=float) > 0)
+    if not finite.any():
+        return None
+    return float(np.average(values.to_numpy(dtype=float)[finite], weights=weights.to_numpy(dtype=float)[finite]))
+
+
+def _pseudo_label_row(
+    entry: RoundInputs, results: Mapping[str, Mapping[str, EvaluationResult]], models: Mapping[str, Path]
+) -> PseudoLabelRow:
+    """Summarise one round's labels.parquet; the adapted D1 is the round's model, pooled over the
+    evaluated pairs that received labels in that round."""
+    table = read_label_table(entry.labels_path)
+    if table.empty:
+        raise InputFileError(f"{entry.labels_path}: the pseudo-label table of round {entry.name!r} is empty")
+    pixels = table["height"].astype(float) * table["width"].astype(float)
+    with_gt = table[table["has_gt"]]
+    labelled = with_gt["n_labelled"].astype(float)
+    model = _model_for_round(models, entry.name)
+    adapted = None
+    if model is not None:
+        ids = set(table["pair_id"])
+        rows = [row for per_model in results.values() if model in per_model for row in per_model[model].pairs]
+        value = _pooled_over(rows, ids, "d1_all")
+        adapted = value if math.isfinite(value) else None
+    overlap = with_gt["overlap"].to_numpy(dtype=float)
+    return PseudoLabelRow(
+        round=entry.name,
+        filter=", ".join(sorted(set(table["filter"]))),
+        threshold=float(table["threshold"].iloc[0]),
+        label_d1=_weighted_mean(with_gt["label_d1_all"], labelled),
+        label_epe=_weighted_mean(with_gt["label_epe"], labelled),
+        density=100.0 * float(table["n_labelled"].sum() / pixels.sum()),
+        overlap=100.0 * float(np.nanmean(overlap)) if np.isfinite(overlap).any() else None,
+        adapted_d1=adapted,
+        n_images=len(table),
+    )
+
+
+def _label_image(entry: RoundInputs, pair_id: str) -> np.ndarray | None:
+    """A pair's stored pseudo-label of one round, or None when the round did not label it."""
+    table = read_label_table(entry.labels_path)
+    match = table[table["pair_id"] == pair_id]
+    if match.empty:
+        return None
+    base = entry.labels_path if entry.labels_path.is_dir() else entry.labels_path.parent
+    return read_disparity(base / match["label_path"].iloc[0])
+
+
+def _example_panels(
+    example: _Example, models: Sequence[str], first_round: RoundInputs | None, max_disp: float | None
+) -> list[Panel]:
+    """The pseudo-label figure of one pair: inputs, uncertainties, label, errors before/after."""
+    before, after = models[0], models[-1]
+    first = example.predictions[before]
+    gt = example.gt
+    upper = max_disp if max_disp is not None else float(np.nanmax(gt)) if np.isfinite(gt).any() else None
+    panels = [
+        Panel("left image", example.left),
+        Panel(f"disparity ({before})", colorize_disparity(first.disparity, upper)),
+        Panel(f"error ({before})", colorize_error(first.disparity, gt)),
+        Panel("pixel uncertainty σ (px)", colorize_uncertainty(first.sigma)),
+    ]
+    if first.area is not None:
+        panels.append(Panel("area uncertainty U_area", colorize_uncertainty(first.area, 1.0)))
+    label = _label_image(first_round, example.pair.pair_id) if first_round is not None else None
+    if label is not None:
+        panels.append(Panel(f"pseudo-label ({first_round.name})", colorize_disparity(label, upper)))
+        panels.append(Panel(f"pseudo-label error ({first_round.name})",
+                            colorize_error(label, np.where(label > 0, gt, 0))))
+    panels.append(Panel("ground truth", colorize_disparity(gt, upper)))
+    if after != before:
+        last = example.predictions[after]
+        panels.append(Panel(f"disparity ({after})", colorize_disparity(last.disparity, upper)))
+        panels.append(Panel(f"error ({after})", colorize_error(last.disparity, gt)))
+    return panels
+
+
+def _write_csv(path: Path, columns: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow(["" if isinstance(v, float) and not math.isfinite(v) else v for v in row])
+    atomic_write_text(path, buffer.getvalue())
+
+
+def _write_json(path: Path, payload: Any) -> None:
+    atomic_write_text(path, json.dumps(_json_safe(payload), indent=2) + "\n")
+
+
+def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) -> dict[str, Any]:
+    """Evaluate every model on every target and write the evaluate stage's outputs.
+
+    ``out_dir`` (replaced as a whole) receives ``metrics.json`` ({target: {model: metrics}}),
+    ``sparsification.json`` ({target: {source: AUC}}), ``per_pair.csv``, DVC plots
+    ``plots/sparsification_<target>.csv`` and ``plots/rounds.csv``, PNG figures under
+    ``figures/`` and ``report.md``. Returns the metrics, AUCs and paths written.
+    """
+    device = resolve_device(config.device)
+    models = dict(config.models)
+    model_names = list(models)
+    settings = config.sparsification
+    ranked_model = settings.model or model_names[0]
+    steps = max(1, round(1.0 / settings.step))
+    target_pairs = {name: pairs_with_ground_truth(spec, config.data_root) for name, spec in config.targets}
+    specs = dict(config.targets)
+    headlines = {name: headline_metric(spec) for name, spec in config.targets}
+    examples = {name: _Example(pairs[0]) for name, pairs in target_pairs.items()}
+    pools = {name: _PixelPool() for name in target_pairs}
+    results: dict[str, dict[str, EvaluationResult]] = {name: {} for name in target_pairs}
+    max_disp: float | None = None
+
+    for model_name in model_names:
+        checkpoint = load_checkpoint(models[model_name], device)
+        max_disp = _max_disp(checkpoint) if max_disp is None else max_disp
+        for target, pairs in target_pairs.items():
+
+            def on_prediction(pair, left, right, prediction, gt, valid, *, target=target, checkpoint=checkpoint,
+                              model_name=model_name):
+                example = examples[target]
+                if pair.pair_id == example.pair.pair_id:
+                    example.left, example.gt = left, gt
+                    example.predictions[model_name] = prediction
+                if model_name != ranked_model:
+                    return
+                pool = pools[target]
+                pool.gt.append(gt[valid])
+                pool.pred.append(prediction.disparity[valid])
+                pool.add("u_pixel", prediction.sigma[valid])
+                if prediction.area is not None:
+                    pool.add("u_area", prediction.area[valid])
+                if settings.lrc:
+                    pool.add("lrc", network_lrc(checkpoint, left, right, device).discrepancy[valid])
+                if settings.sgbm:
+                    _check_sgbm_fits(settings, pair)
+                    sgbm = sgbm_disparity(left, right, settings.sgbm_num_disparities, settings.sgbm_block_size)
+                    pool.sgbm_pred.append(sgbm.disparity[valid])
+                    pool.add("sgbm_lrc", sgbm.discrepancy[valid])
+
+            results[target][model_name] = evaluate_pairs(
+                checkpoint, pairs, device, specs[target], config.non_occluded, on_prediction
+            )
+
+    curves = {target: pool.curves(steps) for target, pool in pools.items()}
+    aucs = {target: {SOURCE_LABELS[s]: c.auc for s, c in per.items()} for target, per in curves.items()}
+    metrics = {target: {m: r.summary() for m, r in per.items()} for target, per in results.items()}
+    label_rows = [_pseudo_label_row(entry, results, models) for entry in config.rounds]
+    iteration_rows = _round_rows(model_names, config.rounds, label_rows, results)
+    mono = _read_mono_metrics(config.mono_metrics_path)
+
+    out_dir = Path(out_dir)
+    with atomic_directory(out_dir) as tmp:
+        _write_json(tmp / "metrics.json", metrics)
+        _write_json(tmp / "sparsification.json", aucs)
+        _write_csv(
+            tmp / "per_pair.csv",
+            ["target", "model", "pair_id", "left", "n_pixels", *METRIC_KEYS],
+            [[t, m, row["pair_id"], row["left"], row["n_pixels"], *(row[k] for k in METRIC_KEYS)]
+             for t, per in results.items() for m, r in per.items() for row in r.pairs],
+        )
+        for target, per in curves.items():
+            if per:
+                fractions = next(iter(per.values())).fractions
+                _write_csv(
+                    tmp / "plots" / f"sparsification_{target}.csv",
+                    ["fraction_removed", *per],
+                    [[float(f), *(float(c.values[i]) for c in per.values())] for i, f in enumerate(fractions)],
+                )
+        targets = list(target_pairs)
+        _write_csv(
+            tmp / "plots" / "rounds.csv",
+            ["round_index", "model", *targets],
+            [[row.iteration, row.model, *(row.metrics[t]["d1_all"] for t in targets)] for row in iteration_rows],
+        )
+
+        figures = []
+        first_round = config.rounds[0] if config.rounds else None
+        for target, example in examples.items():
+            path = example_grid(
+                tmp / "figures" / f"example_{target}.png",
+                _example_panels(example, model_names, first_round, max_disp), ncols=3,
+                title=f"{target}: {example.pair.left.parent.name}/{example.pair.left.name}",
+            )
+            figures.append(Figure(f"Example: {target}", path,
+                                  "Prediction, uncertainties, pseudo-label and errors before/after adaptation "
+                                  "(errors clipped at 5 px; black = no ground truth or no label)."))
+        if any(curves.values()):
+            labelled = {t: {SOURCE_LABELS[s]: c for s, c in per.items()} for t, per in curves.items() if per}
+            path = sparsification_figure(tmp / "figures" / "sparsification.png", labelled)
+            figures.append(Figure("Sparsification curves", path,
+                                  f"D1_all of the pixels left after removing the most uncertain first "
+                                  f"({ranked_model}); lower curves and AUCs are better."))
+        series = {}
+        for target in targets:
+            for key in dict.fromkeys([headlines[target], "d1_all"]):
+                series[f"{target} {METRIC_LABELS[key]}"] = [row.metrics[target][key] for row in iteration_rows]
+        path = rounds_figure(tmp / "figures" / "rounds.png", [row.model for row in iteration_rows], series)
+        figures.append(Figure("Metrics per round", path, "Iteration 0 is the pretrained model."))
+
+        tables = [cross_domain_table(metrics, headlines)]
+        if label_rows:
+            tables.append(pseudo_label_table(label_rows))
+        tables.append(round_table(iteration_rows, headlines))
+        if any(aucs.values()):
+            tables.append(sparsification_table(aucs))
+        if mono is not None:
+            tables.append(mono_table(mono))
+        intro = (
+            f"Models: {', '.join(f'`{m}` ({models[m]})' for m in model_names)}. "
+            f"Targets: {', '.join(f'`{t}` ({specs[t]})' for t in targets)}. "
+            f"{'Non-occluded' if config.non_occluded else 'All'} pixels with ground truth below the "
+            "network's max disparity, pooled over every image of a target. See docs/evaluation.md."
+        )
+        write_report(tmp, tables, figures, intro=intro)
+    return {
+        "metrics": metrics,
+        "sparsification": aucs,
+        "report": out_dir / "report.md",
+        "figures": [out_dir / Path(f.path).relative_to(tmp) for f in figures],
+    }
+
+
+def _round_rows(
+    model_names: Sequence[str],
+    rounds: Sequence[RoundInputs],
+    label_rows: Sequence[PseudoLabelRow],
+    results: Mapping[str, Mapping[str, EvaluationResult]],
+) -> list[RoundRow]:
+    """Iteration 0 = the first model; iteration k = the model adapted in round k, when evaluated."""
+    def metrics_of(model: str) -> dict[str, dict[str, float]]:
+        return {t: per[model].summary() for t, per in results.items()}
+
+    rows = [RoundRow(0, model_names[0], metrics=metrics_of(model_names[0]))]
+    models = dict.fromkeys(model_names)
+    for k, (entry, labels) in enumerate(zip(rounds, label_rows), start=1):
+        model = _model_for_round(models, entry.name)
+        if model is not None:
+            rows.append(RoundRow(k, model, labels.filter, labels.threshold, metrics_of(model)))
+    return rows
+
+
+def _read_mono_metrics(path: Path | None) -> dict[str, Any] | None:
+    if path is None:
+        return None
+    path = Path(path)
+    if not path.is_file():
+        raise InputFileError(f"{path}: file not found (expected the monocular metrics JSON of mono_train)")
+    try:
+        payload = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise InputFileError(f"{path}: not valid JSON ({error}); expected the monocular metrics") from error
+    if not isinstance(payload, dict):
+        raise InputFileError(f"{path}: expected a JSON object of monocular metrics")
+    return payload

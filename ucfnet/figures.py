@@ -15,12 +15,13 @@ from typing import TYPE_CHECKING
 
 import matplotlib
 
+# The backend must be chosen before pyplot is imported: figures are drawn headless in DVC stages.
 matplotlib.use("Agg")
 
-import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from ucfnet.atomic import atomic_path  # noqa: E402
+from ucfnet.atomic import atomic_path
 
 if TYPE_CHECKING:
     from ucfnet.sparsification import SparsificationCurve

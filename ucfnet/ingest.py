@@ -572,4 +572,11 @@ def ingest_inbox(
     report.accepted = run_step(commit_pairs)(paths, validation.accepted)
     report.quarantined = run_step(quarantine)(paths, [*scan.rejections, *validation.rejections])
     report.waiting = [*scan.waiting, *validation.changed]
+    _drop_empty(paths.staging, paths.work)
     return report
+
+
+def _drop_empty(*folders: Path) -> None:
+    for folder in folders:
+        if folder.is_dir() and not any(folder.iterdir()):
+            folder.rmdir()

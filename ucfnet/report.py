@@ -30,9 +30,9 @@ MONO_METRICS = (
     ("sq_rel", "SqRel"),
     ("rmse", "RMSE"),
     ("rmse_log", "RMSE log"),
-    ("delta1", "δ<1.25"),
-    ("delta2", "δ<1.25²"),
-    ("delta3", "δ<1.25³"),
+    ("a1", "δ<1.25"),
+    ("a2", "δ<1.25²"),
+    ("a3", "δ<1.25³"),
 )
 
 #: uncertainty sources of the sparsification comparison, in the order the paper ranks them

@@ -7,13 +7,11 @@ clear line on stderr and a non-zero exit, instead of a traceback.
 from __future__ import annotations
 
 import logging
-import random
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from ucfnet.config import Params, load_params
@@ -22,6 +20,7 @@ from ucfnet.data.pairs import StereoPair
 from ucfnet.data.specs import manifest_path, spec_name
 from ucfnet.devices import resolve_device
 from ucfnet.errors import DatasetError, UCFNetError
+from ucfnet.training.seeding import seed_everything
 
 DATA_ROOT = Path("data")
 RUNS = Path("runs")
@@ -38,13 +37,6 @@ class StageContext:
     params: Params
     device: torch.device
     data_root: Path = DATA_ROOT
-
-
-def seed_everything(seed: int) -> None:
-    """Seed Python, NumPy and torch (data order is seeded separately by the training engine)."""
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
 
 
 def start_stage(name: str, params_path: str | Path = "params.yaml") -> StageContext:

@@ -36,7 +36,7 @@ def motorcycle_calibration(width: int, height: int, vmin: float | None = None,
     scale = width / FULL_WIDTH
     return Calibration(
         focal=FULL_FOCAL * scale, baseline=BASELINE_MM, doffs=FULL_DOFFS * scale, width=width,
-        height=height, ndisp=int(math.ceil(FULL_NDISP * scale)), vmin=vmin, vmax=vmax,
+        height=height, ndisp=math.ceil(FULL_NDISP * scale), vmin=vmin, vmax=vmax,
         cx=FULL_CX * scale, cy=FULL_CY * scale,
     )
 

@@ -130,7 +130,7 @@ class _Layer:
 # ------------------------------------------------------------------------------- textures
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _photo(name: str) -> np.ndarray:
     image = getattr(skdata, name)()
     if image.dtype == bool:
@@ -267,7 +267,7 @@ def _bounding_box(mask: np.ndarray | None, height: int, width: int) -> tuple[flo
 def _scene_layers(rng: np.random.Generator, style: DomainStyle, height: int, width: int,
                   d_range: tuple[float, float]) -> list[_Layer]:
     lo, hi = d_range
-    canvas_width = width + int(math.ceil(hi)) + 2
+    canvas_width = width + math.ceil(hi) + 2
     full_box = (0.0, 0.0, float(canvas_width - 1), float(height - 1))
     layers = []
     background_d = rng.uniform(lo, lo + 0.2 * (hi - lo))
@@ -281,7 +281,7 @@ def _scene_layers(rng: np.random.Generator, style: DomainStyle, height: int, wid
         b = (bottom_d - background_d) / max(height - 1 - horizon, 1.0)
         ground = (0.0, float(b), float(background_d - b * horizon))
         mask = np.zeros((height, canvas_width), np.float32)
-        mask[int(math.ceil(horizon)):] = 1.0
+        mask[math.ceil(horizon):] = 1.0
         texture = _texture(rng, style)
         layers.append(_Layer(texture, _texture_affine(rng, texture), ground, mask))
     n_objects = int(rng.integers(style.n_objects[0], style.n_objects[1] + 1))
@@ -314,7 +314,7 @@ def _view_window(layer: _Layer, height: int, width: int, right: bool) -> tuple[s
         a, b, c = layer.plane
         corners = [a * x + b * y + c for x in (x0, x1) for y in (y0, y1)]
         x0, x1 = x0 - max(corners), x1 - min(corners)
-    columns = slice(max(0, int(math.floor(x0)) - 2), min(width, int(math.ceil(x1)) + 3))
+    columns = slice(max(0, math.floor(x0) - 2), min(width, math.ceil(x1) + 3))
     return slice(int(y0), int(y1) + 1), columns
 
 
@@ -350,7 +350,7 @@ def _render_view(layers: list[_Layer], height: int, width: int, right: bool) -> 
 
 def _nonoccluded(disparity: np.ndarray, visible_left: np.ndarray, visible_right: np.ndarray) -> np.ndarray:
     """Left pixels whose match lies inside the right image and shows the same layer there."""
-    height, width = disparity.shape
+    _height, width = disparity.shape
     match_x = np.arange(width, dtype=np.float32)[None, :] - disparity
     inside = (match_x >= 0) & (match_x <= width - 1)
     clipped = np.clip(match_x, 0, width - 1)
@@ -434,7 +434,7 @@ def generate_synthetic_domain(
                                  max_disparity, grayscale)
             calib = Calibration(
                 focal=float(focal if focal is not None else width), baseline=float(baseline_mm), doffs=0.0,
-                width=width, height=height, ndisp=int(math.ceil(max_disparity)),
+                width=width, height=height, ndisp=math.ceil(max_disparity),
                 vmin=float(scene.disparity.min()), vmax=float(scene.disparity.max()),
                 cx=(width - 1) / 2, cy=(height - 1) / 2,
             )

@@ -6,7 +6,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ucfnet.models.layers import Activation, conv_bn_3d, conv_bn_act_3d, deconv_bn_3d
+from ucfnet.models.layers import Activation, Conv3d, conv_bn_3d, conv_bn_act_3d, deconv_bn_3d
 
 
 class VolumeRegularizer(nn.Module):
@@ -55,9 +55,9 @@ class CostVolumeFusion(nn.Module):
     def __init__(self, channels: int, coarse_channels: int) -> None:
         super().__init__()
         c = channels
-        self.down1 = nn.Conv3d(c, 2 * c, 3, stride=2, padding=1, bias=False)
+        self.down1 = Conv3d(c, 2 * c, 3, stride=2, padding=1, bias=False)
         self.merge1 = nn.Sequential(conv_bn_act_3d(2 * c + coarse_channels, 2 * c), conv_bn_act_3d(2 * c, 2 * c))
-        self.down2 = nn.Conv3d(2 * c, 4 * c, 3, stride=2, padding=1, bias=False)
+        self.down2 = Conv3d(2 * c, 4 * c, 3, stride=2, padding=1, bias=False)
         self.merge2 = nn.Sequential(conv_bn_act_3d(4 * c + coarse_channels, 4 * c), conv_bn_act_3d(4 * c, 4 * c))
         self.up2 = deconv_bn_3d(4 * c, 2 * c)
         self.up1 = deconv_bn_3d(2 * c, c)
@@ -77,7 +77,7 @@ class CostHead(nn.Sequential):
     """Output module: two more 3D convolutions down to a 1-channel volume, returned as (B, D, H, W)."""
 
     def __init__(self, channels: int) -> None:
-        super().__init__(conv_bn_act_3d(channels, channels), nn.Conv3d(channels, 1, 3, padding=1, bias=False))
+        super().__init__(conv_bn_act_3d(channels, channels), Conv3d(channels, 1, 3, padding=1, bias=False))
 
     def forward(self, volume: torch.Tensor) -> torch.Tensor:
         return super().forward(volume).squeeze(1)

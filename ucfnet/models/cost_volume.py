@@ -6,7 +6,7 @@ Two builders, both vectorised (no Python loop over disparities):
 * ``sampled_combined_volume`` — per-pixel, real-valued hypotheses (the cascade volumes at 1/4,
   1/2), with the right features linearly interpolated along the epipolar line.
 
-Volumes are laid out (B, C, D, H, W) for ``Conv3d``. Where the right-view position x − d falls
+Volumes are (B, C, D, H, W) tensors for ``Conv3d``, stored channels-last (``channels_last_3d``). Where the right-view position x − d falls
 outside the image the right features are zero; in the dense volume the left half of the
 concatenation is zeroed there too, so a cell is either fully observed or empty.
 """
@@ -54,9 +54,9 @@ def dense_combined_volume(
     groups: int,
 ) -> torch.Tensor:
     """Dense volume over disparities 0..D−1: channels ``[concat_left, concat_right, gwc]``,
-    (B, 2·C_concat + groups, D, H, W)."""
+    (B, 2·C_concat + groups, D, H, W) in ``channels_last_3d`` memory format."""
     mask = valid_shift_mask(num_disparities, left_concat.shape[-1], left_concat.device, left_concat.dtype)
-    return torch.cat(
+    volume = torch.cat(
         (
             left_concat.unsqueeze(2) * mask,
             _shifted_right(right_concat, num_disparities),
@@ -64,14 +64,22 @@ def dense_combined_volume(
         ),
         dim=1,
     )
+    # channels_last_3d: oneDNN's 3D convolutions run markedly faster on it.
+    return volume.contiguous(memory_format=torch.channels_last_3d)
+
+
+def _channels_last(x: torch.Tensor) -> torch.Tensor:
+    """(B, C, H, W) → (B, H, W, C) contiguous: one feature vector per pixel, for row gathers."""
+    return x.permute(0, 2, 3, 1).contiguous()
 
 
 def warp_right(right: torch.Tensor, hypotheses: torch.Tensor) -> torch.Tensor:
     """Right features sampled at x − d for every per-pixel hypothesis d (linear interpolation
-    along x, zeros outside the image): (B, C, H, W) × (B, N, H, W) → (B, C, N, H, W).
+    along x, zeros outside the image): (B, C, H, W) × (B, N, H, W) → (B, N, H, W, C), channels last.
 
-    Exact two-tap interpolation by one gather on a zero-bordered copy; gradients flow to
-    ``hypotheses`` through the interpolation weights.
+    Exact two-tap interpolation: two row gathers (``index_select`` of whole C-vectors) from a
+    zero-bordered channels-last copy, then a ``lerp``; gradients reach ``hypotheses`` through the
+    interpolation weights.
     """
     batch, channels, height, width = right.shape
     num = hypotheses.shape[1]
@@ -80,12 +88,12 @@ def warp_right(right: torch.Tensor, hypotheses: torch.Tensor) -> torch.Tensor:
     # out-of-image samples on the zero columns (value and gradient 0 there).
     position = (x - hypotheses + 1.0).clamp(0.0, width + 1.0)
     base = position.detach().floor().clamp_(max=width)
-    weight = (position - base).unsqueeze(1)
-    index = base.long()
-    padded = F.pad(right, (1, 1)).unsqueeze(2).expand(batch, channels, num, height, width + 2)
-    both = torch.cat((index, index + 1), dim=-1).unsqueeze(1).expand(batch, channels, num, height, 2 * width)
-    taps = torch.gather(padded, 4, both)
-    low, high = taps[..., :width], taps[..., width:]
+    weight = (position - base).unsqueeze(-1)
+    table = _channels_last(F.pad(right, (1, 1))).view(-1, channels)
+    rows = torch.arange(batch * height, device=right.device).view(batch, 1, height, 1) * (width + 2)
+    index = (base.long() + rows).view(-1)
+    low = table.index_select(0, index).view(batch, num, height, width, channels)
+    high = table.index_select(0, index + 1).view(batch, num, height, width, channels)
     return torch.lerp(low, high, weight)
 
 
@@ -98,18 +106,26 @@ def sampled_combined_volume(
     groups: int,
 ) -> torch.Tensor:
     """Volume over per-pixel hypotheses (B, N, H, W): channels ``[concat_left, concat_right, gwc,
-    hypothesis value]`` → (B, 2·C_concat + groups + 1, N, H, W). The hypothesis value is an input
-    channel because, unlike the dense volume, plane n means a different disparity at every pixel."""
+    hypothesis value]`` → (B, 2·C_concat + groups + 1, N, H, W) in ``channels_last_3d`` memory
+    format. The hypothesis value is an input channel because, unlike the dense volume, plane n
+    means a different disparity at every pixel."""
     batch, concat_channels, height, width = left_concat.shape
     num = hypotheses.shape[1]
-    warped_concat = warp_right(right_concat, hypotheses)
-    warped_gwc = warp_right(right_gwc, hypotheses)
-    return torch.cat(
+    gwc_channels = left_gwc.shape[1]
+    _check_groups(gwc_channels, groups)
+    # One gather for both feature kinds: gwc channels first, concat channels after.
+    warped = warp_right(torch.cat((right_gwc, right_concat), dim=1), hypotheses)
+    warped_gwc, warped_concat = warped[..., :gwc_channels], warped[..., gwc_channels:]
+    correlation = (_channels_last(left_gwc).unsqueeze(1) * warped_gwc).view(
+        batch, num, height, width, groups, gwc_channels // groups
+    ).mean(dim=-1)
+    volume = torch.cat(
         (
-            left_concat.unsqueeze(2).expand(batch, concat_channels, num, height, width),
+            _channels_last(left_concat).unsqueeze(1).expand(batch, num, height, width, concat_channels),
             warped_concat,
-            group_correlation(left_gwc.unsqueeze(2), warped_gwc, groups),
-            hypotheses.unsqueeze(1),
+            correlation,
+            hypotheses.unsqueeze(-1),
         ),
-        dim=1,
+        dim=-1,
     )
+    return volume.permute(0, 4, 1, 2, 3)

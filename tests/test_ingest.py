@@ -1,0 +1,208 @@
+"""Inbox ingest (ucfnet.ingest) without Prefect: validation, quarantine, idempotency, crash safety."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from ucfnet import ingest
+from ucfnet.data.pairs import pair_id_for
+from ucfnet.data.specs import resolve_dataset
+from ucfnet.ingest import IngestError, IngestPaths, ingest_inbox, name_problem
+
+OLD = time.time() - 7200  # older than the orphan grace period
+
+
+def _png(path: Path, seed: int, hw: tuple[int, int] = (6, 8)) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    image = np.random.default_rng(seed).integers(0, 255, (*hw, 3), dtype=np.uint8)
+    assert cv2.imwrite(str(path), image)
+    os.utime(path, (OLD, OLD), follow_symlinks=False)
+    return path
+
+
+def _pair(inbox: Path, name: str, seed: int, right_hw: tuple[int, int] = (6, 8)) -> tuple[Path, Path]:
+    return _png(inbox / "left" / name, seed), _png(inbox / "right" / name, seed + 1000, right_hw)
+
+
+def _old(path: Path) -> Path:
+    os.utime(path, (OLD, OLD), follow_symlinks=False)
+    return path
+
+
+@pytest.fixture
+def paths(tmp_path: Path) -> IngestPaths:
+    return IngestPaths.under(tmp_path)
+
+
+def _good_inbox(paths: IngestPaths, n: int = 3) -> dict[str, str]:
+    """n good pairs; returns name → expected pair id."""
+    expected = {}
+    for k in range(n):
+        left, right = _pair(paths.inbox, f"good{k}.png", seed=k)
+        expected[f"good{k}.png"] = pair_id_for(left, right)
+    return expected
+
+
+def _inbox_files(paths: IngestPaths) -> list[str]:
+    return sorted(p.relative_to(paths.inbox).as_posix() for p in paths.inbox.rglob("*") if not p.is_dir())
+
+
+def test_name_rules() -> None:
+    assert name_problem("scene_01.png") is None
+    assert name_problem("IMG.JPG") is None
+    for bad in ("", ".hidden.png", "a..b.png", "a\\b.png", "/etc/passwd", "x\n.png", "notes.txt"):
+        assert name_problem(bad) is not None, bad
+
+
+def test_accepts_good_and_quarantines_bad(paths: IngestPaths, tmp_path: Path) -> None:
+    expected = _good_inbox(paths, 2)
+    # corrupt left image
+    (paths.inbox / "left").mkdir(parents=True, exist_ok=True)
+    _old(_write(paths.inbox / "left" / "corrupt.png", b"not a png"))
+    _png(paths.inbox / "right" / "corrupt.png", 50)
+    _pair(paths.inbox, "mismatch.png", seed=60, right_hw=(6, 9))
+    # same content as good0 under another name: a duplicate inside the batch
+    for side in ("left", "right"):
+        _old(_write(paths.inbox / side / "zcopy.png", (paths.inbox / side / "good0.png").read_bytes()))
+    _pair(paths.inbox, "a..b.png", seed=70)
+    _pair(paths.inbox, ".hidden.png", seed=80)
+    outside = _png(tmp_path / "outside" / "secret.png", 90)
+    (paths.inbox / "left" / "link.png").symlink_to(outside)
+    _old(paths.inbox / "left" / "link.png")
+    _png(paths.inbox / "right" / "link.png", 91)
+    _png(paths.inbox / "left" / "orphan.png", 92)
+    fresh = paths.inbox / "left" / "fresh.png"
+    _png(fresh, 93)
+    os.utime(fresh)  # just written: may still be uploading
+
+    report = ingest_inbox(paths, min_age_seconds=60)
+
+    assert sorted(p.pair_id for p in report.accepted) == sorted(expected.values())
+    rows = ingest.read_ingested(paths)
+    assert sorted(r["pair_id"] for r in rows) == sorted(expected.values())
+    for row in rows:
+        assert row["left"] == f"left/{row['pair_id']}.png" and (paths.target / row["left"]).is_file()
+        assert (paths.target / row["right"]).is_file() and (row["height"], row["width"]) == (6, 8)
+    reasons = {r["inbox_file"]: r["reason"] for r in ingest.read_quarantined(paths)}
+    assert "corrupt" in reasons["left/corrupt.png"] and "left/corrupt.png" in reasons["left/corrupt.png"]
+    assert "differs" in reasons["right/mismatch.png"]
+    assert "duplicate" in reasons["left/zcopy.png"] and "duplicate" in reasons["right/zcopy.png"]
+    assert "'..'" in reasons["left/a..b.png"] and "dot" in reasons["right/.hidden.png"]
+    assert "symbolic link" in reasons["left/link.png"]
+    assert "no right image" in reasons["left/orphan.png"]
+    # the link itself was moved, its target never touched or copied
+    moved_link = [p for p in (paths.quarantine / "left").iterdir() if p.is_symlink()]
+    assert len(moved_link) == 1 and outside.is_file()
+    # no quarantine file carries its inbox name
+    assert not any(p.name in reasons for p in paths.quarantine.rglob("*.png"))
+    assert _inbox_files(paths) == ["left/fresh.png"] and report.waiting == ["left/fresh.png"]
+    assert not paths.work.exists() or not any(paths.work.rglob("*.png"))
+    # the pipeline reads the folder as a pairs: dataset with the same ids
+    pairs = resolve_dataset(f"pairs:{paths.target}", tmp_path)
+    assert sorted(p.pair_id for p in pairs) == sorted(expected.values())
+
+
+def _write(path: Path, data: bytes) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(data)
+    return path
+
+
+def test_idempotent_and_redropped_pair_is_duplicate(paths: IngestPaths) -> None:
+    expected = _good_inbox(paths, 2)
+    kept = {side: (paths.inbox / side / "good1.png").read_bytes() for side in ("left", "right")}
+    first = ingest_inbox(paths, min_age_seconds=0)
+    manifest_bytes = paths.manifest.read_bytes()
+    second = ingest_inbox(paths, min_age_seconds=0)
+    assert len(first.accepted) == 2 and not second.accepted and not second.quarantined
+    assert paths.manifest.read_bytes() == manifest_bytes
+    for side, data in kept.items():
+        _old(_write(paths.inbox / side / "again.png", data))
+    third = ingest_inbox(paths, min_age_seconds=0)
+    assert not third.accepted
+    assert all("duplicate" in q.reason and expected["good1.png"] in q.reason for q in third.quarantined)
+    assert len(ingest.read_ingested(paths)) == 2
+
+
+class CrashError(RuntimeError):
+    pass
+
+
+def _crash_after(monkeypatch: pytest.MonkeyPatch, name: str, calls_before_crash: int = 0) -> None:
+    real = getattr(ingest, name)
+    count = {"n": 0}
+
+    def wrapper(*args, **kwargs):
+        if count["n"] >= calls_before_crash:
+            real(*args, **kwargs)
+            raise CrashError(name)
+        count["n"] += 1
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(ingest, name, wrapper)
+
+
+@pytest.mark.parametrize(("step", "calls"), [
+    ("write_journal", 0),        # journal written, nothing placed
+    ("_place", 1),               # crash after the second pair was placed
+    ("append_manifest", 0),      # placed and recorded, inbox untouched
+    ("_remove_from_inbox", 0),   # one pair's inbox files removed, the others left
+    ("_write_rows", 1),          # quarantine table written, files not yet moved
+])
+def test_crash_then_rerun_loses_and_duplicates_nothing(
+    paths: IngestPaths, monkeypatch: pytest.MonkeyPatch, step: str, calls: int,
+) -> None:
+    expected = _good_inbox(paths, 3)
+    _pair(paths.inbox, "mismatch.png", seed=60, right_hw=(5, 8))
+    with monkeypatch.context() as patch:
+        _crash_after(patch, step, calls)
+        with pytest.raises(CrashError):
+            ingest_inbox(paths, min_age_seconds=0)
+    ingest_inbox(paths, min_age_seconds=0)
+    rows = ingest.read_ingested(paths)
+    assert sorted(r["pair_id"] for r in rows) == sorted(expected.values())  # each exactly once
+    assert sorted(p.name for p in (paths.target / "left").iterdir()) == sorted(f"{i}.png" for i in expected.values())
+    assert _inbox_files(paths) == []
+    quarantined = ingest.read_quarantined(paths)
+    assert sorted(r["inbox_file"] for r in quarantined) == ["left/mismatch.png", "right/mismatch.png"]
+    assert all("duplicate" not in r["reason"] for r in quarantined)
+    assert len(list(paths.quarantine.glob("*/*.png"))) == 2
+    assert not paths.journal.exists() and not paths.staging.exists()
+
+
+def test_symlinked_inbox_folder_is_refused(paths: IngestPaths, tmp_path: Path) -> None:
+    elsewhere = tmp_path / "elsewhere"
+    _png(elsewhere / "a.png", 1)
+    paths.inbox.mkdir(parents=True)
+    (paths.inbox / "left").symlink_to(elsewhere)
+    with pytest.raises(IngestError, match="link"):
+        ingest_inbox(paths, min_age_seconds=0)
+    assert (elsewhere / "a.png").is_file()
+
+
+def test_unreadable_journal_is_a_clear_error(paths: IngestPaths) -> None:
+    _write(paths.journal, b"{not json")
+    with pytest.raises(IngestError, match="journal"):
+        ingest_inbox(paths, min_age_seconds=0)
+
+
+def test_file_replaced_after_scan_is_left_for_the_next_run(paths: IngestPaths, monkeypatch) -> None:
+    _good_inbox(paths, 1)
+    real_scan = ingest.scan_inbox
+
+    def scan_then_replace(*args, **kwargs):
+        scan = real_scan(*args, **kwargs)
+        replaced = _png(paths.inbox / "left" / "good0.png", 999)  # rewritten by the uploader
+        os.utime(replaced, (OLD + 5, OLD + 5))
+        return scan
+
+    monkeypatch.setattr(ingest, "scan_inbox", scan_then_replace)
+    report = ingest_inbox(paths, min_age_seconds=0)
+    assert not report.accepted and report.waiting == ["good0.png"]
+    assert _inbox_files(paths) == ["left/good0.png", "right/good0.png"]
