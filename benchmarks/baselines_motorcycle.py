@@ -5,18 +5,21 @@ SGBM + LRC (1 px), their bad-2 on kept pixels, and dense bad-2 with holes counte
 sparsification AUC of the LRC discrepancy, and a few SGBM variants to show what the defaults buy.
 With ``--checkpoint`` the same figures for a ucfnet checkpoint: its LRC, σ and U_area.
 
-    python benchmarks/baselines_motorcycle.py [--checkpoint runs/area_net/model.pt] [--json out.json]
+    python benchmarks/baselines_motorcycle.py [--sweep] [--checkpoint runs/area_net/model.pt] [--json out.json]
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 from skimage import data
+from tqdm import tqdm
 
 from ucfnet.atomic import atomic_write_text
 from ucfnet.baselines import lrc_mask, network_lrc, sgbm_disparity
@@ -51,7 +54,7 @@ def kept_figures(disparity: np.ndarray, keep: np.ndarray, gt: np.ndarray) -> tup
 
 def sgbm_figures(left: np.ndarray, right: np.ndarray, gt: np.ndarray, grey: bool = False, **kwargs) -> dict:
     if grey:
-        left, right = (np.repeat(image.mean(axis=2, keepdims=True), 1, axis=2)[..., 0] for image in (left, right))
+        left, right = (cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) for image in (left, right))
     start = time.perf_counter()
     result = sgbm_disparity(left, right, num_disparities=64, block_size=5, **kwargs)
     seconds = time.perf_counter() - start
@@ -68,6 +71,24 @@ def sgbm_figures(left: np.ndarray, right: np.ndarray, gt: np.ndarray, grey: bool
         "oracle_auc_bad2": oracle_curve(result.disparity, gt, metric="bad2").auc,
         "seconds_both_views": seconds,
     }
+
+
+def reference_gap(row: dict) -> float:
+    """Sum of absolute differences (percentage points) to the five reference figures."""
+    return sum(abs(row[key] - value) for key, value in REFERENCE.items())
+
+
+def sweep(left: np.ndarray, right: np.ndarray, gt: np.ndarray, top: int = 10) -> list[dict]:
+    """The tuning grid behind the defaults, best ``top`` settings by :func:`reference_gap`."""
+    # pre_filter_cap 0 is OpenCV's default
+    grid = itertools.product((False, True), (1, 3), (0, 5, 10), (0, 100), (0, 63), ("sgbm", "hh"))
+    rows = []
+    for grey, p_channels, uniqueness, speckle, cap, mode in tqdm(list(grid), desc="sweep", disable=None):
+        kwargs = {"uniqueness_ratio": uniqueness, "speckle_window_size": speckle, "pre_filter_cap": cap,
+                  "mode": mode, "p1": 8 * p_channels * 25, "p2": 32 * p_channels * 25}
+        row = sgbm_figures(left, right, gt, grey=grey, **kwargs)
+        rows.append({"grey": grey, "p_channels": p_channels, **kwargs, **row, "gap": reference_gap(row)})
+    return sorted(rows, key=lambda row: row["gap"])[:top]
 
 
 def checkpoint_figures(path: Path, left: np.ndarray, right: np.ndarray, gt: np.ndarray, device: str) -> dict:
@@ -91,6 +112,7 @@ def main() -> None:
     parser.add_argument("--checkpoint", type=Path, help="also measure a ucfnet checkpoint")
     parser.add_argument("--device", default="auto")
     parser.add_argument("--json", type=Path, help="write the figures as JSON here")
+    parser.add_argument("--sweep", action="store_true", help="also run the tuning grid (96 settings, about a minute)")
     args = parser.parse_args()
 
     left, right, gt = load_motorcycle()
@@ -107,6 +129,14 @@ def main() -> None:
               f" {row['lrc_bad2']:6.2f} {row['dense_bad2']:6.2f} {row['lrc_auc_bad2']:6.2f}")
     defaults = next(iter(results["variants"].values()))
     print(f"oracle bad-2 AUC for the SGBM disparity: {defaults['oracle_auc_bad2']:.2f}")
+    if args.sweep:
+        results["sweep"] = sweep(left, right, gt)
+        for row in results["sweep"]:
+            print(f"gap {row['gap']:5.2f}  grey={row['grey']!s:5} P×{row['p_channels']}"
+                  f" uniq={row['uniqueness_ratio']:<2}"
+                  f" speckle={row['speckle_window_size']:<3} cap={row['pre_filter_cap']:<2} {row['mode']:<4}:"
+                  f" {row['sgbm_density']:.1f} {row['sgbm_bad2']:.2f} {row['lrc_density']:.1f}"
+                  f" {row['lrc_bad2']:.2f} {row['dense_bad2']:.2f}")
     if args.checkpoint is not None:
         results["checkpoint"] = checkpoint_figures(args.checkpoint, left, right, gt, args.device)
         print("checkpoint:", json.dumps(results["checkpoint"], indent=1))

@@ -13,6 +13,7 @@ counts with and without the refinement module. ``--profile`` adds torch's per-op
 from __future__ import annotations
 
 import argparse
+import os
 import resource
 import statistics
 import sys
@@ -50,13 +51,14 @@ def main(argv: list[str] | None = None) -> None:
     right = torch.roll(left, shifts=-8, dims=-1)
     rss_before = _peak_rss_mib()
 
-    times = []
+    times, cpu_times = [], []
     with torch.inference_mode():
         model(left, right)  # warm-up: allocator and oneDNN kernel selection
         for _ in tqdm(range(args.runs), desc="forward", disable=None):
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             model(left, right)
             times.append(time.perf_counter() - start)
+            cpu_times.append(time.process_time() - cpu_start)
         if args.profile:
             from torch.profiler import ProfilerActivity, profile
 
@@ -67,6 +69,9 @@ def main(argv: list[str] | None = None) -> None:
     print(f"input            1x3x{args.height}x{args.width}, max_disp={args.max_disp}, net width={args.net_width}")
     print(f"threads          {torch.get_num_threads()}")
     print(f"forward median   {statistics.median(times):.3f} s  (runs: {', '.join(f'{t:.3f}' for t in times)})")
+    # CPU seconds (all threads) are less sensitive than wall time to other processes on the machine.
+    print(f"CPU time median  {statistics.median(cpu_times):.3f} s  (all threads; wall x threads if uncontended)")
+    print(f"load average     {' '.join(f'{v:.2f}' for v in os.getloadavg())} on {os.cpu_count()} CPUs")
     print(f"peak RSS         {_peak_rss_mib():.0f} MiB (before the first forward: {rss_before:.0f} MiB)")
     print(f"parameters       {trunk + refinement:,} total, {trunk:,} without refinement, {refinement:,} refinement")
 

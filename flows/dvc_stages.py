@@ -39,14 +39,22 @@ def stage_graph(root: str | os.PathLike[str]) -> nx.DiGraph:
             index = repo.index
             declared = [stage for stage in index.stages if getattr(stage, "cmd", None)]
             graph = nx.DiGraph()
+            names = {stage: _address(stage, repo.root_dir) for stage in declared}
             for position, stage in enumerate(declared):
-                graph.add_node(stage.addressing, position=position)
+                graph.add_node(names[stage], position=position)
             for dependent, dependency in index.graph.edges:  # DVC points from a stage to its deps
-                if dependent.addressing in graph and dependency.addressing in graph:
-                    graph.add_edge(dependency.addressing, dependent.addressing)
+                if dependent in names and dependency in names:
+                    graph.add_edge(names[dependency], names[dependent])
     except DvcException as error:
         raise StageFailedError(f"DVC project {root}: cannot read the stage graph ({error})") from error
     return graph
+
+
+def _address(stage, root_dir: str) -> str:
+    # ``stage.addressing`` is relative to the working directory; ours is relative to the project,
+    # which is what ``dvc repro`` run in the project root expects.
+    dvcfile = os.path.relpath(stage.dvcfile.path, root_dir)
+    return stage.name if dvcfile == "dvc.yaml" else f"{Path(dvcfile).as_posix()}:{stage.name}"
 
 
 def stage_order(root: str | os.PathLike[str], targets: Sequence[str] | None = None) -> list[str]:
@@ -80,8 +88,7 @@ def run_dvc(args: Sequence[str], root: str | os.PathLike[str], emit: Callable[[s
         [*dvc_command(), *args], cwd=Path(root), env=env, stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True, errors="replace", bufsize=1,
     ) as process:
-        assert process.stdout is not None  # set by stdout=PIPE
-        for line in process.stdout:
+        for line in process.stdout or ():
             line = line.rstrip("\n")
             lines.append(line)
             if line.strip():

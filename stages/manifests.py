@@ -6,7 +6,7 @@ import dataclasses
 import logging
 
 from ucfnet.data.manifest import write_manifest
-from ucfnet.data.specs import manifest_path, resolve_dataset, spec_name
+from ucfnet.data.specs import manifest_path, rejected_path, resolve_dataset, spec_name
 from ucfnet.runtime import DATA_ROOT, run_stage, start_stage
 
 log = logging.getLogger("ucfnet.stages.manifests")
@@ -19,7 +19,8 @@ def main() -> None:
     params = ctx.params
     specs = dict.fromkeys([params.pretrain.dataset, params.area_net.dataset, *params.targets, *params.evaluate.targets])
     for spec in specs:
-        pairs = resolve_dataset(spec, DATA_ROOT)
+        name = spec_name(spec)
+        pairs = resolve_dataset(spec, DATA_ROOT, rejected_table=rejected_path(name, DATA_ROOT))
         if spec == HELD_OUT_DATASET and params.prepare.target_test_pairs:
             # The last pairs of the synthetic target are held out from monocular training.
             n_test = min(params.prepare.target_test_pairs, len(pairs) - 1)
@@ -27,7 +28,7 @@ def main() -> None:
                 dataclasses.replace(pair, split="test" if index >= len(pairs) - n_test else "train")
                 for index, pair in enumerate(pairs)
             ]
-        path = write_manifest(pairs, manifest_path(spec_name(spec), DATA_ROOT))
+        path = write_manifest(pairs, manifest_path(name, DATA_ROOT))
         log.info("%s: %d pairs → %s", spec, len(pairs), path)
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import cv2
 import numpy as np
 import pytest
@@ -64,7 +66,7 @@ def test_warp_marks_holes_as_nan():
 class EncodedStereo(nn.Module):
     """Disparity = 64·red of whatever image it is given as the left view."""
 
-    config: dict = {}
+    config: ClassVar[dict] = {}
 
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> dict[str, torch.Tensor]:
         disparity = left[:, 0] * 64

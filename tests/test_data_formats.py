@@ -151,7 +151,9 @@ def test_calib_round_trip_and_eth3d_style(tmp_path):
     assert eth.ndisp is None and eth.vmax is None and eth.baseline == pytest.approx(59.9)
 
 
-@pytest.mark.parametrize("text", ["baseline=1\n", "cam0=[1 0; 0 1]\nbaseline=3\n", "cam0=[a 0 0; 0 1 0; 0 0 1]\nbaseline=1"])
+@pytest.mark.parametrize("text", [
+    "baseline=1\n", "cam0=[1 0; 0 1]\nbaseline=3\n", "cam0=[a 0 0; 0 1 0; 0 0 1]\nbaseline=1",
+])
 def test_bad_calib_is_an_error(tmp_path, text):
     path = tmp_path / "calib.txt"
     path.write_text(text)

@@ -13,10 +13,10 @@ import pytest
 import torch
 from torch import nn
 
-from ucfnet.checkpoints import Checkpoint, save_checkpoint
-from ucfnet.data.formats import write_image, write_occlusion_mask, write_pfm
+from ucfnet.checkpoints import Checkpoint, load_checkpoint, save_checkpoint
+from ucfnet.data.formats import read_disparity, read_image, write_image, write_occlusion_mask, write_pfm
 from ucfnet.data.specs import resolve_dataset
-from ucfnet.errors import ConfigError, DatasetError
+from ucfnet.errors import CheckpointError, ConfigError, DatasetError, InputFileError
 from ucfnet.evaluation import (
     EvaluationInputs,
     RoundInputs,
@@ -63,8 +63,6 @@ def middlebury(tmp_path: Path) -> str:
 
 class _HalfWrong(nn.Module):
     """Predicts the GT on the left half and GT + 5 px on the right half; σ grows with the error."""
-
-    config: dict = {}
 
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> dict[str, torch.Tensor]:
         b, _, h, w = left.shape
@@ -117,9 +115,6 @@ def test_non_occluded_without_a_mask_is_a_clear_error(tmp_path: Path):
 def test_evaluate_checkpoint_matches_a_direct_computation(middlebury: str, tmp_path: Path):
     ckpt = _tiny_checkpoint(tmp_path / "model.pt", seed=0)
     result = evaluate_checkpoint(ckpt, middlebury, tmp_path, "cpu")
-    from ucfnet.checkpoints import load_checkpoint
-    from ucfnet.data.formats import read_disparity, read_image
-
     checkpoint = load_checkpoint(ckpt)
     total = ErrorCounts()
     for pair in resolve_dataset(middlebury, tmp_path):
@@ -177,8 +172,6 @@ def test_run_evaluation_writes_metrics_plots_figures_and_report(middlebury: str,
     pretrained = _tiny_checkpoint(tmp_path / "pre.pt", seed=0)
     adapted = _tiny_checkpoint(tmp_path / "r1.pt", seed=1)
     pairs = resolve_dataset(middlebury, tmp_path)
-    from ucfnet.checkpoints import load_checkpoint
-
     predictions = tmp_path / "rounds" / "r1" / "predictions"
     predict_pairs(load_checkpoint(pretrained), pairs, predictions, "cpu")
     labels = tmp_path / "rounds" / "r1" / "labels"
@@ -233,14 +226,23 @@ def test_run_evaluation_writes_metrics_plots_figures_and_report(middlebury: str,
     # A threshold no σ reaches keeps every pixel: the labels are the pretrained prediction itself.
     label_row = report.split("## Pseudo-labels per round\n", 1)[1].splitlines()[3]
     cells = [c.strip() for c in label_row.split("|")[1:-1]]
-    assert cells[1] == "pixel" and float(cells[5]) == pytest.approx(100.0)
+    assert cells[1] == "pixel" and float(cells[5]) == pytest.approx(100.0) and float(cells[6]) == pytest.approx(100.0)
     assert float(cells[3]) == pytest.approx(metrics["mb"]["pretrained"]["d1_all"], abs=0.01)
 
 
-def test_run_evaluation_needs_ground_truth(tmp_path: Path):
+def test_run_evaluation_checks_its_inputs_before_predicting(tmp_path: Path):
     _scene(tmp_path / "nogt" / "a", seed=0, gt=False)
-    config = EvaluationInputs(models={"m": tmp_path / "m.pt"}, targets=[("t", f"middlebury:{tmp_path / 'nogt'}")],
-                              data_root=tmp_path, device="cpu", rounds=[RoundInputs("r1", tmp_path / "x")])
+    ckpt = _tiny_checkpoint(tmp_path / "m.pt", seed=0)
+    spec = f"middlebury:{tmp_path / 'nogt'}"
+
+    def inputs(**kw) -> EvaluationInputs:
+        return EvaluationInputs(**{"models": {"m": ckpt}, "targets": [("t", spec)], "data_root": tmp_path,
+                                   "device": "cpu", **kw})
+
     with pytest.raises(DatasetError, match="no ground-truth"):
-        run_evaluation(config, tmp_path / "out")
+        run_evaluation(inputs(), tmp_path / "out")
+    with pytest.raises(CheckpointError, match=r"missing\.pt"):
+        run_evaluation(inputs(models={"m": ckpt, "r1": tmp_path / "missing.pt"}), tmp_path / "out")
+    with pytest.raises(InputFileError, match="pseudo-label table"):
+        run_evaluation(inputs(rounds=[RoundInputs("r1", tmp_path / "none.parquet")]), tmp_path / "out")
     assert not (tmp_path / "out").exists()

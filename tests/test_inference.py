@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import ClassVar
 
 import cv2
 import numpy as np
@@ -35,7 +36,7 @@ MAX_DISP = 32
 class EncodedStereo(nn.Module):
     """Reads its answer off the left image: disparity = 64·red, σ = 2·green."""
 
-    config: dict = {}
+    config: ClassVar[dict] = {}
 
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> dict[str, torch.Tensor]:
         disparity = left[:, 0] * 64
@@ -45,7 +46,7 @@ class EncodedStereo(nn.Module):
 class EncodedArea(nn.Module):
     """Area probability = blue channel."""
 
-    config: dict = {}
+    config: ClassVar[dict] = {}
 
     def probability(self, left: torch.Tensor, disparity: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
         return left[:, 2]
@@ -71,6 +72,12 @@ def test_predict_pair_returns_float32_maps_from_the_networks():
     np.testing.assert_allclose(prediction.sigma, left[..., 1] * 2, rtol=1e-6)
     np.testing.assert_allclose(prediction.area, left[..., 2], rtol=1e-6)
     assert predict_pair(Checkpoint(stereo=EncodedStereo()), left, _image(1)).area is None
+
+
+def test_predict_pair_restores_training_mode():
+    stereo = EncodedStereo().train()
+    predict_pair(Checkpoint(stereo=stereo), _image(0), _image(1))
+    assert stereo.training
 
 
 def test_predict_pair_rejects_mismatched_sizes_and_unscaled_images():
@@ -119,7 +126,7 @@ def test_a_failed_run_keeps_the_previous_store(tmp_path):
     predict_pairs(Checkpoint(stereo=EncodedStereo()), good, out)
     broken = StereoPair("p9", "test", "target", "train", tmp_path / "missing_l.png",
                         tmp_path / "missing_r.png", None, None, 20, 36)
-    with pytest.raises(InputFileError, match="missing_l.png"):
+    with pytest.raises(InputFileError, match=r"missing_l\.png"):
         predict_pairs(Checkpoint(stereo=EncodedStereo()), [*good, broken], out)
     assert sorted(p.name for p in out.iterdir()) == ["p0.npz", PREDICTIONS_TABLE]
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".predictions")]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import pandas as pd
@@ -76,7 +77,7 @@ def test_label_quality_against_ground_truth():
 class EncodedStereo(nn.Module):
     """Disparity = 300·red (so some exceed the KITTI range), σ = 2·green."""
 
-    config: dict = {}
+    config: ClassVar[dict] = {}
 
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> dict[str, torch.Tensor]:
         disparity = left[:, 0] * 300
@@ -187,7 +188,7 @@ def test_failed_round_keeps_the_previous_labels(tmp_path):
     with pytest.raises(InputFileError, match="ghost"):
         _write(predictions, [*pairs, unknown], out, threshold=2.0)
     (pairs[0].disparity).write_bytes(b"corrupt")
-    with pytest.raises(InputFileError, match="mixed_gt.pfm"):
+    with pytest.raises(InputFileError, match=r"mixed_gt\.pfm"):
         _write(predictions, pairs, out, threshold=2.0)
     pd.testing.assert_frame_equal(read_label_table(out), before)
 
@@ -202,7 +203,7 @@ def test_area_filter_on_a_store_without_area_maps_is_an_error(tmp_path):
 def test_read_label_table_validates_the_schema(tmp_path):
     bad = tmp_path / LABELS_TABLE
     pq.write_table(pa.table({"pair_id": ["a"], "density": ["high"]}), bad)
-    with pytest.raises(InputFileError, match="density.*string"):
+    with pytest.raises(InputFileError, match=r"density.*string"):
         read_label_table(bad)
     with pytest.raises(InputFileError, match="not found"):
         read_label_table(tmp_path / "nothing.parquet")

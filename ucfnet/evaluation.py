@@ -30,9 +30,9 @@ from ucfnet.data.formats import read_disparity, read_image, read_occlusion_mask
 from ucfnet.data.pairs import StereoPair, nonoccluded_mask_path
 from ucfnet.data.specs import resolve_dataset
 from ucfnet.devices import resolve_device
-from ucfnet.errors import ConfigError, DatasetError, InputFileError
+from ucfnet.errors import CheckpointError, ConfigError, DatasetError, InputFileError
 from ucfnet.figures import Panel, example_grid, rounds_figure, sparsification_figure
-from ucfnet.inference import predict_pair
+from ucfnet.inference import Prediction, predict_pair, read_prediction, read_prediction_table
 from ucfnet.labels import read_label_table
 from ucfnet.metrics import ErrorCounts, error_counts, headline_metric, valid_ground_truth
 from ucfnet.report import (
@@ -340,7 +340,7 @@ class _Example:
     pair: StereoPair
     left: np.ndarray | None = None
     gt: np.ndarray | None = None
-    predictions: dict[str, Any] = field(default_factory=dict)
+    predictions: dict[str, Prediction] = field(default_factory=dict)
 
 
 @dataclass
@@ -400,24 +400,40 @@ def _pooled_over(rows: Sequence[dict[str, Any]], pair_ids: set[str], key: str) -
     return sum(r[key] * r["n_pixels"] for r in chosen) / total
 
 
-def _weighted_mean(values: pd.Series, weights: pd.Series) -> float | None:
-    finite = np.isfinite(values.to_numpy(dtype=float)) & (weights.to_numpy(dtype=float) > 0)
-    if not finite.any():
-        return None
-    return float(np.average(values.to_numpy(dtype=float)[finite], weights=weights.to_numpy(dtype=float)[finite]))
+def _label_quality_pooled(
+    table: pd.DataFrame, base: Path, gt_pairs: Mapping[str, StereoPair]
+) -> tuple[float | None, float | None, float | None]:
+    """Label D1_all, label EPE and overlap (%) pooled over the pixels of the labelled pairs whose
+    ground truth is being evaluated; None when the round labelled none of them."""
+    counts, n_valid_gt = ErrorCounts(), 0
+    for pair_id, name in zip(table["pair_id"], table["label_path"]):
+        pair = gt_pairs.get(pair_id)
+        if pair is None or pair.disparity is None:
+            continue
+        label, gt = read_disparity(base / name), read_disparity(pair.disparity)
+        counts = counts.add(error_counts(label, gt, mask=valid_ground_truth(label)))
+        n_valid_gt += int(valid_ground_truth(gt).sum())
+    if n_valid_gt == 0:
+        return None, None, None
+    pooled = counts.as_metrics()
+    finite = [v if math.isfinite(v) else None for v in (pooled["d1_all"], pooled["epe"])]
+    return finite[0], finite[1], 100.0 * counts.n_pixels / n_valid_gt
 
 
 def _pseudo_label_row(
-    entry: RoundInputs, results: Mapping[str, Mapping[str, EvaluationResult]], models: Mapping[str, Path]
+    entry: RoundInputs,
+    results: Mapping[str, Mapping[str, EvaluationResult]],
+    models: Mapping[str, Path],
+    gt_pairs: Mapping[str, StereoPair],
 ) -> PseudoLabelRow:
-    """Summarise one round's labels.parquet; the adapted D1 is the round's model, pooled over the
-    evaluated pairs that received labels in that round."""
+    """Summarise one round's labels.parquet: label quality pooled over its evaluated pairs, density
+    over all its images, and the adapted D1 of the round's model on the pairs it labelled."""
     table = read_label_table(entry.labels_path)
     if table.empty:
         raise InputFileError(f"{entry.labels_path}: the pseudo-label table of round {entry.name!r} is empty")
+    base = entry.labels_path if entry.labels_path.is_dir() else entry.labels_path.parent
+    label_d1, label_epe, overlap = _label_quality_pooled(table, base, gt_pairs)
     pixels = table["height"].astype(float) * table["width"].astype(float)
-    with_gt = table[table["has_gt"]]
-    labelled = with_gt["n_labelled"].astype(float)
     model = _model_for_round(models, entry.name)
     adapted = None
     if model is not None:
@@ -425,15 +441,14 @@ def _pseudo_label_row(
         rows = [row for per_model in results.values() if model in per_model for row in per_model[model].pairs]
         value = _pooled_over(rows, ids, "d1_all")
         adapted = value if math.isfinite(value) else None
-    overlap = with_gt["overlap"].to_numpy(dtype=float)
     return PseudoLabelRow(
         round=entry.name,
         filter=", ".join(sorted(set(table["filter"]))),
         threshold=float(table["threshold"].iloc[0]),
-        label_d1=_weighted_mean(with_gt["label_d1_all"], labelled),
-        label_epe=_weighted_mean(with_gt["label_epe"], labelled),
+        label_d1=label_d1,
+        label_epe=label_epe,
         density=100.0 * float(table["n_labelled"].sum() / pixels.sum()),
-        overlap=100.0 * float(np.nanmean(overlap)) if np.isfinite(overlap).any() else None,
+        overlap=overlap,
         adapted_d1=adapted,
         n_images=len(table),
     )
@@ -449,22 +464,38 @@ def _label_image(entry: RoundInputs, pair_id: str) -> np.ndarray | None:
     return read_disparity(base / match["label_path"].iloc[0])
 
 
-def _example_panels(
-    example: _Example, models: Sequence[str], first_round: RoundInputs | None, max_disp: float | None
-) -> list[Panel]:
+def _round_prediction(entry: RoundInputs, pair_id: str) -> Prediction | None:
+    """A pair's prediction from a round's prediction store, or None when it holds none."""
+    if entry.predictions_dir is None:
+        return None
+    table = read_prediction_table(entry.predictions_dir)
+    match = table[table["pair_id"] == pair_id]
+    if match.empty:
+        return None
+    return read_prediction(entry.predictions_dir / match["npz"].iloc[0])
+
+
+def _example_panels(example: _Example, models: Sequence[str], first_round: RoundInputs | None) -> list[Panel]:
     """The pseudo-label figure of one pair: inputs, uncertainties, label, errors before/after."""
     before, after = models[0], models[-1]
     first = example.predictions[before]
     gt = example.gt
-    upper = max_disp if max_disp is not None else float(np.nanmax(gt)) if np.isfinite(gt).any() else None
+    # One colour scale for every disparity panel, from the ground truth, so they compare by eye.
+    valid = valid_ground_truth(gt)
+    upper = float(gt[valid].max()) if valid.any() else None
+    # The uncertainties shown are those the first round filtered with, so they explain its label.
+    filtered, origin = first, before
+    stored = _round_prediction(first_round, example.pair.pair_id) if first_round is not None else None
+    if stored is not None:
+        filtered, origin = stored, f"{first_round.name} predictions"
     panels = [
         Panel("left image", example.left),
         Panel(f"disparity ({before})", colorize_disparity(first.disparity, upper)),
         Panel(f"error ({before})", colorize_error(first.disparity, gt)),
-        Panel("pixel uncertainty σ (px)", colorize_uncertainty(first.sigma)),
+        Panel(f"pixel uncertainty σ ({origin})", colorize_uncertainty(filtered.sigma)),
     ]
-    if first.area is not None:
-        panels.append(Panel("area uncertainty U_area", colorize_uncertainty(first.area, 1.0)))
+    if filtered.area is not None:
+        panels.append(Panel(f"area uncertainty U_area ({origin})", colorize_uncertainty(filtered.area, 1.0)))
     label = _label_image(first_round, example.pair.pair_id) if first_round is not None else None
     if label is not None:
         panels.append(Panel(f"pseudo-label ({first_round.name})", colorize_disparity(label, upper)))
@@ -505,17 +536,22 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
     settings = config.sparsification
     ranked_model = settings.model or model_names[0]
     steps = max(1, round(1.0 / settings.step))
+    # Every input is checked before the first (slow) prediction.
+    missing = [f"{name}: {path}" for name, path in models.items() if not path.is_file()]
+    if missing:
+        raise CheckpointError(f"evaluate: checkpoint(s) not found: {'; '.join(missing)}")
+    for entry in config.rounds:
+        read_label_table(entry.labels_path)
+    mono = _read_mono_metrics(config.mono_metrics_path)
     target_pairs = {name: pairs_with_ground_truth(spec, config.data_root) for name, spec in config.targets}
     specs = dict(config.targets)
     headlines = {name: headline_metric(spec) for name, spec in config.targets}
     examples = {name: _Example(pairs[0]) for name, pairs in target_pairs.items()}
     pools = {name: _PixelPool() for name in target_pairs}
     results: dict[str, dict[str, EvaluationResult]] = {name: {} for name in target_pairs}
-    max_disp: float | None = None
 
     for model_name in model_names:
         checkpoint = load_checkpoint(models[model_name], device)
-        max_disp = _max_disp(checkpoint) if max_disp is None else max_disp
         for target, pairs in target_pairs.items():
 
             def on_prediction(pair, left, right, prediction, gt, valid, *, target=target, checkpoint=checkpoint,
@@ -547,9 +583,9 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
     curves = {target: pool.curves(steps) for target, pool in pools.items()}
     aucs = {target: {SOURCE_LABELS[s]: c.auc for s, c in per.items()} for target, per in curves.items()}
     metrics = {target: {m: r.summary() for m, r in per.items()} for target, per in results.items()}
-    label_rows = [_pseudo_label_row(entry, results, models) for entry in config.rounds]
+    gt_pairs = {pair.pair_id: pair for pairs in target_pairs.values() for pair in pairs}
+    label_rows = [_pseudo_label_row(entry, results, models, gt_pairs) for entry in config.rounds]
     iteration_rows = _round_rows(model_names, config.rounds, label_rows, results)
-    mono = _read_mono_metrics(config.mono_metrics_path)
 
     out_dir = Path(out_dir)
     with atomic_directory(out_dir) as tmp:
@@ -563,11 +599,14 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
         )
         for target, per in curves.items():
             if per:
+                # Every source gets a column (blank when it is unavailable, e.g. no area net) so the
+                # plot definitions in dvc.yaml stay valid.
                 fractions = next(iter(per.values())).fractions
                 _write_csv(
                     tmp / "plots" / f"sparsification_{target}.csv",
-                    ["fraction_removed", *per],
-                    [[float(f), *(float(c.values[i]) for c in per.values())] for i, f in enumerate(fractions)],
+                    ["fraction_removed", *SOURCE_LABELS],
+                    [[float(f), *(float(per[s].values[i]) if s in per else "" for s in SOURCE_LABELS)]
+                     for i, f in enumerate(fractions)],
                 )
         targets = list(target_pairs)
         _write_csv(
@@ -581,7 +620,7 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
         for target, example in examples.items():
             path = example_grid(
                 tmp / "figures" / f"example_{target}.png",
-                _example_panels(example, model_names, first_round, max_disp), ncols=3,
+                _example_panels(example, model_names, first_round), ncols=3,
                 title=f"{target}: {example.pair.left.parent.name}/{example.pair.left.name}",
             )
             figures.append(Figure(f"Example: {target}", path,

@@ -119,13 +119,21 @@ def predict_pair(
     left, right = np.asarray(left, dtype=np.float32), np.asarray(right, dtype=np.float32)
     _check_images(left, right, *names)
     device = _as_device(device)
-    stereo = checkpoint.stereo.to(device).eval()
-    area_net = checkpoint.area.to(device).eval() if checkpoint.area is not None else None
-    with torch.inference_mode():
-        left_t, right_t = _to_tensor(left, device), _to_tensor(right, device)
-        output = stereo(left_t, right_t)
-        disparity, sigma = output["disparity"], output["uncertainty"]
-        area = area_net.probability(left_t, disparity, sigma) if area_net is not None else None
+    stereo, area_net = checkpoint.stereo, checkpoint.area
+    networks = [net for net in (stereo, area_net) if net is not None]
+    # Callers may be mid-training (validation during adaptation): restore their modes afterwards.
+    modes = [net.training for net in networks]
+    try:
+        for net in networks:
+            net.to(device).eval()
+        with torch.inference_mode():
+            left_t, right_t = _to_tensor(left, device), _to_tensor(right, device)
+            output = stereo(left_t, right_t)
+            disparity, sigma = output["disparity"], output["uncertainty"]
+            area = area_net.probability(left_t, disparity, sigma) if area_net is not None else None
+    finally:
+        for net, mode in zip(networks, modes):
+            net.train(mode)
     height, width = left.shape[:2]
     for name, tensor in (("disparity", disparity), ("uncertainty", sigma), ("area", area)):
         if tensor is not None and tuple(tensor.shape[-2:]) != (height, width):

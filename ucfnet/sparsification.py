@@ -74,7 +74,7 @@ def _curve_from_order(
     values = np.full(steps, np.nan)
     n = pred.size
     for i, fraction in enumerate(fractions):
-        kept = order[int(round(fraction * n)):]
+        kept = order[round(fraction * n):]
         values[i] = disparity_metrics(pred[kept], gt[kept])[METRICS[metric]]
     kept_fraction = (1.0 - fractions)[::-1]
     auc = float(np.trapezoid(values[::-1], kept_fraction)) if n else float("nan")

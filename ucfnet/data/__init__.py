@@ -18,7 +18,14 @@ from ucfnet.data.manifest import RejectedFile, read_manifest, read_rejected, wri
 from ucfnet.data.motorcycle import prepare_motorcycle
 from ucfnet.data.pairs import StereoPair
 from ucfnet.data.prepare import prepare_builtin_datasets
-from ucfnet.data.specs import KNOWN_KINDS, ScanResult, manifest_path, resolve_dataset, scan_dataset
+from ucfnet.data.specs import (
+    KNOWN_KINDS,
+    ScanResult,
+    manifest_path,
+    rejected_path,
+    resolve_dataset,
+    scan_dataset,
+)
 from ucfnet.data.synthetic import (
     DEFAULT_SOURCE,
     DEFAULT_TARGET,
@@ -52,6 +59,7 @@ __all__ = [
     "read_occlusion_mask",
     "read_pfm",
     "read_rejected",
+    "rejected_path",
     "render_scene",
     "resolve_dataset",
     "scan_dataset",

@@ -1,6 +1,7 @@
 """The prepare step: write every built-in dataset and its manifest under ``data_root``.
 
-Outputs (each replaced atomically, so a killed prepare leaves the previous version or nothing)::
+Outputs (each folder and file replaced atomically, so a killed prepare leaves the previous
+version or nothing, never a half-written one)::
 
     data_root/synthetic/source/<scene>/…      synthetic-source (Middlebury layout)
     data_root/synthetic/target/<scene>/…      synthetic-target
@@ -13,7 +14,6 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from ucfnet.atomic import atomic_directory
 from ucfnet.data.manifest import write_manifest
 from ucfnet.data.motorcycle import prepare_motorcycle
 from ucfnet.data.specs import builtin_dir, manifest_path, scan_builtin_folder
@@ -32,11 +32,9 @@ def prepare_builtin_datasets(
     generate_from_spec(builtin_dir("synthetic-source", data_root), "source", source)
     generate_from_spec(builtin_dir("synthetic-target", data_root), "target", target)
     prepare_motorcycle(builtin_dir("middlebury-motorcycle", data_root))
-    names = ("synthetic-source", "synthetic-target", "middlebury-motorcycle")
-    manifests_dir = manifest_path(names[0], data_root).parent
-    # Scan the final folders (not the temporary ones) so the manifests point at real paths. The
-    # temporary folder is a sibling of manifests/, so the relative paths stay right after renaming.
-    with atomic_directory(manifests_dir) as tmp:
-        for name in names:
-            write_manifest(scan_builtin_folder(name, data_root), tmp / f"{name}.parquet")
-    return {name: manifest_path(name, data_root) for name in names}
+    # Manifests come last and from the final folders, so they point at real paths; each is
+    # written atomically on its own, leaving other datasets' manifests in the folder alone.
+    return {
+        name: write_manifest(scan_builtin_folder(name, data_root), manifest_path(name, data_root))
+        for name in ("synthetic-source", "synthetic-target", "middlebury-motorcycle")
+    }

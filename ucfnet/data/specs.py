@@ -29,7 +29,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ucfnet.data.formats import read_disparity
-from ucfnet.data.manifest import RejectedFile, read_manifest, reject
+from ucfnet.data.manifest import RejectedFile, reject, write_rejected
 from ucfnet.data.pairs import SOURCE_DOMAIN, TARGET_DOMAIN, StereoPair, make_pair
 from ucfnet.errors import DatasetError, InputFileError
 
@@ -88,11 +88,22 @@ def builtin_dir(name: str, data_root: Path) -> Path:
     return Path(data_root) / BUILTIN_DATASETS[name][0]
 
 
-def resolve_dataset(spec: str, data_root: Path) -> list[StereoPair]:
-    """All pairs a spec names (see the module docstring); rejected unlabelled files are logged."""
+def rejected_path(name: str, data_root: Path) -> Path:
+    """Where the rejected-files table of a scanned dataset goes, beside its manifest."""
+    return Path(data_root) / "manifests" / f"{name}.rejected.parquet"
+
+
+def resolve_dataset(spec: str, data_root: Path, rejected_table: Path | None = None) -> list[StereoPair]:
+    """All pairs a spec names (see the module docstring).
+
+    Files skipped while scanning unlabelled input are logged and, with ``rejected_table``, written
+    to that Parquet table (always written then, empty when nothing was skipped).
+    """
     result = scan_dataset(spec, data_root)
     for rejected in result.rejected:
         log.warning("skipped %s: %s", rejected.path, rejected.reason)
+    if rejected_table is not None:
+        write_rejected(result.rejected, rejected_table)
     return result.pairs
 
 
@@ -104,7 +115,9 @@ def scan_dataset(spec: str, data_root: Path, validate_gt: bool = True) -> ScanRe
     """
     kind, folder = parse_spec(spec)
     if folder is None:
-        return _scan_builtin(kind, Path(data_root), validate_gt)
+        # Built-ins are always scanned from their folders, never from a manifest: a persisted
+        # manifest may be stale or re-split by a later stage.
+        return ScanResult(scan_builtin_folder(kind, Path(data_root), validate_gt))
     if not folder.is_dir():
         raise DatasetError(f"dataset {spec!r}: folder {folder} not found (expected {LAYOUTS[kind]})")
     if not any(folder.iterdir()):
@@ -149,13 +162,6 @@ def _validate_ground_truth(pairs: list[StereoPair]) -> None:
                 f"{pair.disparity}: disparity is {disparity.shape[0]}x{disparity.shape[1]} but the"
                 f" images are {pair.height}x{pair.width} (expected equal sizes)"
             )
-
-
-def _scan_builtin(name: str, data_root: Path, validate_gt: bool) -> ScanResult:
-    manifest = manifest_path(name, data_root)
-    if manifest.is_file() and builtin_dir(name, data_root).is_dir():
-        return ScanResult(read_manifest(manifest))
-    return ScanResult(scan_builtin_folder(name, data_root, validate_gt))
 
 
 def scan_builtin_folder(name: str, data_root: Path, validate_gt: bool = True) -> list[StereoPair]:

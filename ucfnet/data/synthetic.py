@@ -382,13 +382,17 @@ def _photometric(rng: np.random.Generator, style: DomainStyle, left: np.ndarray,
     return views[0], views[1]
 
 
-def render_scene(rng: np.random.Generator, kind: str, height: int, width: int, min_disparity: float,
-                 max_disparity: float, grayscale: bool = False) -> SyntheticScene:
-    """Render one pair of domain ``kind`` in memory (see the module docstring)."""
+def _check_arguments(kind: str, min_disparity: float, max_disparity: float) -> None:
     if kind not in STYLES:
         raise DatasetError(f"synthetic domain kind {kind!r}: expected one of {', '.join(DOMAIN_KINDS)}")
     if not 0 < min_disparity < max_disparity:
         raise DatasetError(f"synthetic disparity range {min_disparity}…{max_disparity}: expected 0 < min < max")
+
+
+def render_scene(rng: np.random.Generator, kind: str, height: int, width: int, min_disparity: float,
+                 max_disparity: float, grayscale: bool = False) -> SyntheticScene:
+    """Render one pair of domain ``kind`` in memory (see the module docstring)."""
+    _check_arguments(kind, min_disparity, max_disparity)
     style = STYLES[kind]
     layers = _scene_layers(rng, style, height, width, (min_disparity, max_disparity))
     left, disparity, visible_left = _render_view(layers, height, width, right=False)
@@ -426,6 +430,7 @@ def generate_synthetic_domain(
     """
     if n_pairs < 1 or height < 8 or width < 8:
         raise DatasetError(f"synthetic domain: n_pairs={n_pairs}, {height}x{width}; expected ≥ 1 pair of ≥ 8x8")
+    _check_arguments(kind, min_disparity, max_disparity)
     out_dir = Path(out_dir)
     names = [f"{kind}_{index:05d}" for index in range(n_pairs)]
     with atomic_directory(out_dir) as tmp:

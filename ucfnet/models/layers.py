@@ -37,18 +37,40 @@ class Activation(nn.Module):
         return f"kind={self.kind}"
 
 
-def conv_bn(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1, dilation: int = 1) -> nn.Sequential:
+class ConvNorm(nn.Module):
+    """A bias-free convolution followed by batch norm.
+
+    In eval mode the norm (then an affine map with fixed statistics) is folded into the
+    convolution's weights and bias on the fly: the same function in one pass instead of two,
+    with no cached copy that could go stale. In training mode it is the usual conv → BN.
+    """
+
+    def __init__(self, conv: nn.Conv2d | nn.Conv3d | nn.ConvTranspose3d, norm: nn.BatchNorm2d | nn.BatchNorm3d):
+        super().__init__()
+        self.conv = conv
+        self.norm = norm
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.training or self.norm.running_var is None:
+            return self.norm(self.conv(x))
+        scale = self.norm.weight * torch.rsqrt(self.norm.running_var + self.norm.eps)
+        bias = self.norm.bias - self.norm.running_mean * scale
+        # Output channels are dim 0 of a convolution's weight, dim 1 of a transposed one's.
+        out_dim = 1 if isinstance(self.conv, nn.ConvTranspose3d) else 0
+        shape = [1] * self.conv.weight.dim()
+        shape[out_dim] = -1
+        return self.conv._conv_forward(x, self.conv.weight * scale.view(shape), bias)
+
+
+def conv_bn(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1) -> ConvNorm:
     """2D convolution (no bias, "same" padding) followed by batch norm."""
-    padding = dilation * (kernel // 2)
-    return nn.Sequential(
-        nn.Conv2d(in_channels, out_channels, kernel, stride, padding, dilation=dilation, bias=False),
-        nn.BatchNorm2d(out_channels),
-    )
+    conv = nn.Conv2d(in_channels, out_channels, kernel, stride, kernel // 2, bias=False)
+    return ConvNorm(conv, nn.BatchNorm2d(out_channels))
 
 
 def conv_bn_act(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1) -> nn.Sequential:
     """2D convolution, batch norm and the switchable activation."""
-    return nn.Sequential(*conv_bn(in_channels, out_channels, kernel, stride), Activation())
+    return nn.Sequential(conv_bn(in_channels, out_channels, kernel, stride), Activation())
 
 
 def _onednn_ready(x: torch.Tensor) -> bool:
@@ -69,10 +91,13 @@ class Conv3d(nn.Conv3d):
         return super()._conv_forward(x, weight, bias)
 
 
-# Kernel taps of a stride-2, kernel-3, padding-1 transposed convolution, per output parity along
-# one axis: even outputs 2m read input m through tap 1; odd outputs 2m+1 read input m through
-# tap 2 and input m+1 through tap 0.
-_PARITY_TAPS = ((1,), (2, 0))
+def _parity_taps(weight: torch.Tensor, dim: int, parity: int) -> torch.Tensor:
+    """Kernel taps of a stride-2, kernel-3, padding-1 transposed convolution that reach output
+    parity ``parity`` along ``dim``, ordered by input offset: even outputs 2m read input m through
+    tap 1; odd outputs 2m+1 read input m through tap 2 and input m+1 through tap 0."""
+    if parity == 0:
+        return weight.narrow(dim, 1, 1)
+    return weight.flip(dim).narrow(dim, 0, 3)[(slice(None),) * dim + (slice(None, None, 2),)]
 
 
 class UpConv3d(nn.ConvTranspose3d):
@@ -87,22 +112,31 @@ class UpConv3d(nn.ConvTranspose3d):
         super().__init__(in_channels, out_channels, 3, stride=2, padding=1, output_padding=1, bias=False)
 
     def forward(self, x: torch.Tensor, output_size: list[int] | None = None) -> torch.Tensor:
-        if output_size is not None or not _onednn_ready(x):
+        if output_size is not None:
             return super().forward(x, output_size)
+        return self._conv_forward(x, self.weight, self.bias)
+
+    def _conv_forward(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+        """The transposed convolution with explicit weights (lets ``ConvNorm`` fold a batch norm in)."""
+        if not _onednn_ready(x):
+            return F.conv_transpose3d(x, weight, bias, self.stride, self.padding, self.output_padding)
         batch, _, depth, height, width = x.shape
         padded = F.pad(x, (0, 1, 0, 1, 0, 1))
-        out = x.new_empty(batch, self.out_channels, 2 * depth, 2 * height, 2 * width)
-        out = out.contiguous(memory_format=_memory_format(x))
-        weight = self.weight.transpose(0, 1)  # (C_out, C_in, k, k, k): a regular convolution's layout
-        for pd, taps_d in enumerate(_PARITY_TAPS):
-            for ph, taps_h in enumerate(_PARITY_TAPS):
-                for pw, taps_w in enumerate(_PARITY_TAPS):
-                    kernel = weight[:, :, taps_d][:, :, :, taps_h][:, :, :, :, taps_w]
-                    source = padded[
-                        :, :, : depth + len(taps_d) - 1, : height + len(taps_h) - 1, : width + len(taps_w) - 1
-                    ]
+        out = torch.empty(
+            batch, self.out_channels, 2 * depth, 2 * height, 2 * width,
+            dtype=x.dtype, device=x.device, memory_format=_memory_format(x),
+        )
+        regular = weight.transpose(0, 1)  # (C_out, C_in, k, k, k): a regular convolution's layout
+        for pd in (0, 1):
+            taps_d = _parity_taps(regular, 2, pd)
+            for ph in (0, 1):
+                taps_dh = _parity_taps(taps_d, 3, ph)
+                for pw in (0, 1):
+                    kernel = _parity_taps(taps_dh, 4, pw).contiguous()
+                    kd, kh, kw = kernel.shape[2:]
+                    source = padded[:, :, : depth + kd - 1, : height + kh - 1, : width + kw - 1]
                     out[:, :, pd::2, ph::2, pw::2] = torch.mkldnn_convolution(
-                        source, kernel.contiguous(), None, (0, 0, 0), (1, 1, 1), (1, 1, 1), 1
+                        source, kernel, bias, (0, 0, 0), (1, 1, 1), (1, 1, 1), 1
                     )
         return out
 
@@ -113,19 +147,20 @@ def _memory_format(x: torch.Tensor) -> torch.memory_format:
     return torch.contiguous_format
 
 
-def conv_bn_3d(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1) -> nn.Sequential:
+def conv_bn_3d(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1) -> ConvNorm:
     """3D convolution over (disparity, height, width) followed by batch norm."""
-    return nn.Sequential(Conv3d(in_channels, out_channels, kernel, stride, kernel // 2, bias=False), nn.BatchNorm3d(out_channels))
+    conv = Conv3d(in_channels, out_channels, kernel, stride, kernel // 2, bias=False)
+    return ConvNorm(conv, nn.BatchNorm3d(out_channels))
 
 
 def conv_bn_act_3d(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1) -> nn.Sequential:
     """3D convolution, batch norm and the switchable activation."""
-    return nn.Sequential(*conv_bn_3d(in_channels, out_channels, kernel, stride), Activation())
+    return nn.Sequential(conv_bn_3d(in_channels, out_channels, kernel, stride), Activation())
 
 
-def deconv_bn_3d(in_channels: int, out_channels: int) -> nn.Sequential:
+def deconv_bn_3d(in_channels: int, out_channels: int) -> ConvNorm:
     """Stride-2 3D transposed convolution (doubles D, H and W exactly) followed by batch norm."""
-    return nn.Sequential(UpConv3d(in_channels, out_channels), nn.BatchNorm3d(out_channels))
+    return ConvNorm(UpConv3d(in_channels, out_channels), nn.BatchNorm3d(out_channels))
 
 
 class ResidualBlock(nn.Module):

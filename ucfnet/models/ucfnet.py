@@ -148,7 +148,8 @@ class UCFNet(nn.Module):
         # Both views in one batch through the shared extractor; zero padding after normalisation
         # (the mean colour) on top and right, cropped away at the end.
         images = (torch.cat((left, right), dim=0) - self.mean) / self.std
-        images = F.pad(images, (0, pad_right, pad_top, 0))
+        # channels-last: oneDNN's 2D convolutions run faster on it (the features stay in it).
+        images = F.pad(images, (0, pad_right, pad_top, 0)).contiguous(memory_format=torch.channels_last)
         pyramid = self.features(images)
         left_features = {i: (gwc[:batch], concat[:batch]) for i, (gwc, concat) in pyramid.items()}
         right_features = {i: (gwc[batch:], concat[batch:]) for i, (gwc, concat) in pyramid.items()}

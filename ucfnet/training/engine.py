@@ -268,7 +268,7 @@ def train(
     try:
         for index, phase in enumerate(phases):
             phase_end = phase_start + phase.steps
-            if start < phase_end:
+            if phase.steps > 0 and start < phase_end:
                 inside = state is not None and phase_start < start and state.get("phase_index") == index
                 run.phase(phase, index, max(start, phase_start), phase_start, state if inside else None)
             phase_start = phase_end

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -30,6 +31,15 @@ def _truncate_tsv(path: Path, keep_below: int) -> None:
     atomic_write_text(path, out.getvalue())
 
 
+def _drop_if_unreadable(path: Path) -> None:
+    """DVCLive writes its summary in place; a run killed mid-write leaves JSON that resume cannot read."""
+    try:
+        if path.is_file():
+            json.loads(path.read_text(encoding="utf-8"))
+    except ValueError:
+        path.unlink()
+
+
 class TrainingLog:
     """Per-step metrics into a DVCLive directory (or nowhere when ``directory`` is None)."""
 
@@ -44,6 +54,7 @@ class TrainingLog:
         if resume:
             for tsv in (directory / "plots" / "metrics").rglob("*.tsv"):
                 _truncate_tsv(tsv, resume_step)
+            _drop_if_unreadable(directory / "metrics.json")
         self._live = Live(str(directory), resume=resume, save_dvc_exp=False, dvcyaml=None)
 
     def log(self, step: int, metrics: Mapping[str, float]) -> None:

@@ -1,0 +1,104 @@
+"""The pipeline flow: every DVC stage as a Prefect task, in DVC's dependency order.
+
+Each task runs ``dvc repro --single-item STAGE``, so DVC alone decides whether a stage is stale;
+a second run of an unchanged project re-runs nothing (each task logs DVC's "didn't change,
+skipping"). Run once from the repository root::
+
+    python -m flows.pipeline --root .
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+from prefect import flow, get_run_logger, task
+from prefect.cache_policies import NO_CACHE
+
+from flows.artifacts import publish_pipeline_artifacts
+from flows.dvc_stages import SKIPPED_MARK, StageFailedError, run_dvc, stage_order
+
+DEFAULT_METRICS = ("metrics/rounds.json", "metrics/evaluate.json")
+DEFAULT_IMAGES = ("docs/report/*.png", "runs/evaluate/*.png")
+
+#: lines of a failed stage's output quoted in the error
+TAIL_LINES = 15
+
+
+@task(cache_policy=NO_CACHE)
+def run_stage(root: str, stage: str) -> dict[str, Any]:
+    """``dvc repro --single-item STAGE``, its output streamed to the task's log."""
+    logger = get_run_logger()
+    started = time.monotonic()
+    code, lines = run_dvc(["repro", "--single-item", stage], root, logger.info)
+    seconds = round(time.monotonic() - started, 2)
+    if code != 0:
+        tail = "\n".join(lines[-TAIL_LINES:])
+        raise StageFailedError(f"DVC stage {stage!r} failed (exit code {code}) in {root}:\n{tail}")
+    status = "cached" if any(SKIPPED_MARK in line for line in lines) else "ran"
+    return {"stage": stage, "status": status, "seconds": seconds}
+
+
+@task(cache_policy=NO_CACHE)
+def publish_artifacts(root: str, stage_runs: list[dict[str, Any]], metrics_files: list[str],
+                      report_images: list[str]) -> list[str]:
+    """Stage table, metrics tables and report images as artifacts of this run."""
+    return publish_pipeline_artifacts(Path(root), stage_runs, metrics_files, report_images)
+
+
+@flow(name="ucfnet-pipeline")
+def pipeline_flow(
+    root: str = ".",
+    targets: list[str] | None = None,
+    retries: int = 1,
+    retry_delay_seconds: float = 10.0,
+    metrics_files: list[str] | None = None,
+    report_images: list[str] | None = None,
+) -> list[dict[str, Any]]:
+    """Reproduce the DVC pipeline in ``root`` stage by stage (``targets``: only those stages and
+    their upstream). Stages run one at a time because DVC locks the repository per ``repro``.
+
+    ``metrics_files`` (default :data:`DEFAULT_METRICS`) are JSON files shown as tables, and
+    ``report_images`` (default :data:`DEFAULT_IMAGES`) glob patterns of PNGs shown as images;
+    missing ones are skipped. Paths are relative to ``root``.
+
+    Returns one row a stage: ``stage``, ``status`` (ran / cached / failed / not run), ``seconds``.
+    Raises :class:`StageFailedError` after the artifacts are written when a stage fails for good.
+    """
+    logger = get_run_logger()
+    order = stage_order(root, targets)
+    logger.info("DVC stage order: %s", " → ".join(order))
+    runs: list[dict[str, Any]] = []
+    failure: BaseException | None = None
+    for stage in order:
+        if failure is not None:
+            runs.append({"stage": stage, "status": "not run", "seconds": 0.0})
+            continue
+        state = run_stage.with_options(
+            task_run_name=f"dvc-repro-{stage}", retries=retries, retry_delay_seconds=retry_delay_seconds,
+        )(root, stage, return_state=True)
+        if state.is_completed():
+            runs.append(state.result())
+        else:
+            failure = state.result(raise_on_failure=False)
+            runs.append({"stage": stage, "status": "failed", "seconds": 0.0})
+    publish_artifacts(root, runs, list(metrics_files or DEFAULT_METRICS), list(report_images or DEFAULT_IMAGES))
+    if failure is not None:
+        raise failure if isinstance(failure, BaseException) else StageFailedError(str(failure))
+    return runs
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command line: run the pipeline flow once."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--root", default=".", help="the DVC project (default: .)")
+    parser.add_argument("--target", action="append", dest="targets", help="stage to reproduce (repeatable)")
+    parser.add_argument("--retries", type=int, default=1, help="retries of a failed stage (default: 1)")
+    args = parser.parse_args(argv)
+    pipeline_flow(root=args.root, targets=args.targets, retries=args.retries)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,160 @@
+"""Prediction over a large unlabelled set, mapped over shards of pairs on a Dask cluster.
+
+Each shard is one Prefect task on a Dask worker: it loads the checkpoint once, runs
+:func:`ucfnet.inference.predict_pairs` over its pairs into a shard folder and returns its rows;
+the flow moves every ``<pair_id>.npz`` into one store and writes ``predictions.parquet`` from the
+gathered rows, the same layout ``predict@rK`` writes, the whole store replaced atomically.
+
+The cluster is a local one (``n_workers`` processes of one thread each) unless ``dask_address``
+or the environment variable ``UCFNET_DASK_ADDRESS`` names a running scheduler, e.g.
+``tcp://10.0.0.5:8786``; workers there need this repository importable and the data folders on a
+shared filesystem at the same paths. Run once::
+
+    python -m flows.predict_shards --checkpoint runs/iterate/model.pt --dataset pairs:data/ingested
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+from prefect import flow, get_run_logger, task
+from prefect.cache_policies import NO_CACHE
+from prefect_dask import DaskTaskRunner
+
+from ucfnet.atomic import atomic_directory
+from ucfnet.checkpoints import load_checkpoint
+from ucfnet.data.pairs import StereoPair
+from ucfnet.data.specs import parse_spec, resolve_dataset
+from ucfnet.devices import resolve_device
+from ucfnet.errors import ConfigError, DatasetError
+from ucfnet.inference import PREDICTION_SCHEMA, PREDICTIONS_TABLE, predict_pairs
+
+ADDRESS_ENV = "UCFNET_DASK_ADDRESS"
+
+
+def shard(pairs: list[StereoPair], shard_size: int) -> list[list[StereoPair]]:
+    """Consecutive shards of at most ``shard_size`` pairs."""
+    if shard_size < 1:
+        raise ConfigError(f"shard_size={shard_size}: expected a positive number of pairs per shard")
+    return [pairs[start:start + shard_size] for start in range(0, len(pairs), shard_size)]
+
+
+def task_runner(n_workers: int = 2, dask_address: str | None = None, processes: bool = True) -> DaskTaskRunner:
+    """A runner on the scheduler at ``dask_address`` (or ``$UCFNET_DASK_ADDRESS``), else on a new
+    local cluster of ``n_workers`` single-threaded workers (``processes=False``: threads, one process)."""
+    address = dask_address or os.environ.get(ADDRESS_ENV) or None
+    if address:
+        return DaskTaskRunner(address=address)
+    if n_workers < 1:
+        raise ConfigError(f"n_workers={n_workers}: expected at least one Dask worker")
+    return DaskTaskRunner(
+        cluster_class="distributed.LocalCluster",
+        cluster_kwargs={"n_workers": n_workers, "threads_per_worker": 1, "processes": processes,
+                        "dashboard_address": None},
+    )
+
+
+@task(cache_policy=NO_CACHE, task_run_name="predict-shard-{index}")
+def predict_shard(checkpoint: str, pairs: list[StereoPair], shard_dir: str, device: str, index: int,
+                  torch_threads: int = 1) -> list[dict[str, Any]]:
+    """Load the checkpoint once, predict the shard into ``shard_dir`` and return its table rows."""
+    if torch_threads > 0:
+        torch.set_num_threads(torch_threads)  # one worker, one core: no oversubscription
+    target = resolve_device(device)
+    model = load_checkpoint(checkpoint, target)
+    predict_pairs(model, pairs, shard_dir, target)
+    get_run_logger().info("shard %d: %d pairs predicted into %s", index, len(pairs), shard_dir)
+    return pq.read_table(Path(shard_dir) / PREDICTIONS_TABLE).to_pylist()
+
+
+def _resolve_pairs(root: Path, dataset: str, data_root: Path) -> list[StereoPair]:
+    kind, folder = parse_spec(dataset)
+    if folder is not None and not folder.is_absolute():
+        dataset = f"{kind}:{root / folder}"
+    pairs = resolve_dataset(dataset, data_root)
+    if not pairs:
+        raise DatasetError(f"dataset {dataset!r} holds no pairs to predict")
+    return pairs
+
+
+def _gather(store: Path, shard_dirs: list[Path], rows: list[dict[str, Any]]) -> None:
+    for shard_dir in shard_dirs:
+        for npz in shard_dir.glob("*.npz"):
+            os.replace(npz, store / npz.name)  # rows name the npz relative to the store: still valid
+        shutil.rmtree(shard_dir)
+    pq.write_table(pa.Table.from_pylist(rows, schema=PREDICTION_SCHEMA), store / PREDICTIONS_TABLE)
+
+
+@flow(name="ucfnet-predict-shards-on-dask")
+def _predict_on_dask(checkpoint: str, shards: list[list[StereoPair]], out_dir: str, device: str,
+                     torch_threads: int) -> int:
+    with atomic_directory(out_dir) as store:
+        shard_dirs = [store / f"shard-{k:05d}" for k in range(len(shards))]
+        futures = [
+            predict_shard.submit(checkpoint, pairs, str(shard_dir), device, k, torch_threads)
+            for k, (pairs, shard_dir) in enumerate(zip(shards, shard_dirs))
+        ]
+        rows = [row for future in futures for row in future.result()]  # shard order = pair order
+        _gather(store, shard_dirs, rows)
+    return len(rows)
+
+
+@flow(name="ucfnet-predict-shards")
+def predict_shards_flow(
+    checkpoint: str,
+    dataset: str,
+    out_dir: str = "runs/predict_shards/predictions",
+    root: str = ".",
+    data_root: str = "data",
+    shard_size: int = 16,
+    n_workers: int = 2,
+    dask_address: str | None = None,
+    processes: bool = True,
+    device: str = "auto",
+    torch_threads: int = 1,
+) -> dict[str, Any]:
+    """Predict every pair of ``dataset`` (a dataset spec) with ``checkpoint`` into the store
+    ``out_dir``, ``shard_size`` pairs a Dask task. Relative paths are taken under ``root``.
+
+    Returns ``{"pairs", "shards", "out_dir"}``.
+    """
+    logger = get_run_logger()
+    base = Path(root)
+    checkpoint_path, store = base / checkpoint, base / out_dir
+    if not checkpoint_path.is_file():
+        raise ConfigError(f"checkpoint {checkpoint_path} does not exist (expected a ucfnet checkpoint file)")
+    shards = shard(_resolve_pairs(base, dataset, base / data_root), shard_size)
+    address = dask_address or os.environ.get(ADDRESS_ENV) or None
+    logger.info("%d shards of up to %d pairs on %s", len(shards), shard_size,
+                address or f"a local cluster of {n_workers} workers")
+    count = _predict_on_dask.with_options(task_runner=task_runner(n_workers, address, processes))(
+        str(checkpoint_path.resolve()), shards, str(store), device, torch_threads,
+    )
+    return {"pairs": count, "shards": len(shards), "out_dir": str(store)}
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command line: run the flow once."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--checkpoint", required=True)
+    parser.add_argument("--dataset", required=True, help="dataset spec, e.g. pairs:data/ingested")
+    parser.add_argument("--out-dir", default="runs/predict_shards/predictions")
+    parser.add_argument("--shard-size", type=int, default=16)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--dask-address", default=None, help=f"scheduler address (default: ${ADDRESS_ENV})")
+    parser.add_argument("--device", default="auto")
+    args = parser.parse_args(argv)
+    predict_shards_flow(checkpoint=args.checkpoint, dataset=args.dataset, out_dir=args.out_dir,
+                        shard_size=args.shard_size, n_workers=args.workers, dask_address=args.dask_address,
+                        device=args.device)
+
+
+if __name__ == "__main__":
+    main()

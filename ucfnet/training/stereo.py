@@ -1,0 +1,141 @@
+"""Stereo training: source-domain pre-training and adaptation on pseudo-labels.
+
+What is trained when (the paper's implementation details):
+
+* ``pretrain``: phase ``relu`` then ``mish`` (switch training) train the trunk — everything but the
+  refinement module — on the cascade stages' smooth-L1; phase ``refine`` trains the refinement
+  module alone (trunk frozen, batch-norm statistics included) on the refined output at lr 1e-4.
+* ``adapt``: phase ``trunk`` trains the trunk with the refinement frozen on the pseudo-labels
+  (lr 1e-3), phase ``refine`` the refinement alone (lr 1e-4), phase ``area`` re-trains the
+  area-level network on the target domain with the adapted stereo network frozen, its target
+  being U_gt = |label − D̂| > δ on labelled pixels (there is no ground truth on the target), so
+  the next round predicts and filters with all three adapted.
+
+The smooth-L1 is averaged over the pixels that carry a reference disparity: the ground truth on
+the source, the pseudo-label on the target (0 = no label, never supervised).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+from torch.utils.data import Dataset
+
+from ucfnet.data import StereoPair, StereoTrainDataset
+from ucfnet.errors import ConfigError, DatasetError
+from ucfnet.losses.stereo import stereo_loss
+from ucfnet.training.area import area_phase
+from ucfnet.training.engine import LossFn, Phase, TrainResult, train
+from ucfnet.training.schedules import REFINED_WEIGHTS, AdaptSchedule, LoopOptions, PretrainSchedule
+
+
+def stereo_dataset(pairs: Sequence[StereoPair], crop_hw: tuple[int, int], augment: bool, seed: int,
+                   label_paths: Mapping[str, Path] | None = None) -> StereoTrainDataset:
+    """The training items of a stage: random crops, the paper's augmentation, GT or pseudo-labels."""
+    if label_paths is not None and not pairs:
+        raise DatasetError("adaptation: no pair has a usable pseudo-label (every label was empty or "
+                           "missing); expected at least one labelled pair")
+    return StereoTrainDataset(pairs, crop_hw, augment, seed, label_paths)
+
+
+def stage_loss(weights: Mapping[str, float], max_disp: int) -> LossFn:
+    """Weighted smooth-L1 of the training-mode stage outputs over pixels with a reference disparity."""
+    weights = dict(weights)
+
+    def loss(net: nn.Module, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        stages = net(batch["left"], batch["right"])["stages"]
+        target = batch["disparity"].float()
+        # one term per stage, so each stage's loss can be logged on its own
+        parts = {name: stereo_loss({name: stages[name].float()}, target, {name: 1.0}, max_disp)
+                 for name in weights}
+        total = sum(weights[name] * part for name, part in parts.items())
+        return total, {name: part.detach() for name, part in parts.items()}
+
+    return loss
+
+
+def _trunk_phase(name: str, model: nn.Module, steps: int, lr: float, weights: Mapping[str, float],
+                 milestones: tuple[float, ...], gamma: float, activation: str | None = None) -> Phase:
+    prepare = (lambda: model.set_activation(activation)) if activation else None
+    trunk_weights = {k: v for k, v in weights.items() if k != "refined"}
+    if not trunk_weights:
+        raise ConfigError("stage_weights: the trunk phases need a weight for stage3, stage2 or stage1")
+    return Phase(name=name, steps=steps, lr=lr, network=model, parameters=model.trunk_parameters,
+                 loss=stage_loss(trunk_weights, model.config["max_disp"]), milestones=milestones,
+                 gamma=gamma, prepare=prepare)
+
+
+def _refine_phase(model: nn.Module, steps: int, lr: float, milestones: tuple[float, ...], gamma: float,
+                  activation: str | None) -> Phase:
+    if steps > 0 and not model.config.get("refinement", True):
+        raise ConfigError("refine_steps > 0 but the stereo network was built with refinement=False; "
+                          "set refine_steps to 0 or build it with the refinement module")
+    prepare = (lambda: model.set_activation(activation)) if activation else None
+    return Phase(name="refine", steps=steps, lr=lr, network=model, parameters=model.refinement_parameters,
+                 loss=stage_loss(REFINED_WEIGHTS, model.config["max_disp"]), milestones=milestones,
+                 gamma=gamma, prepare=prepare)
+
+
+def pretrain(
+    model: nn.Module,
+    dataset: Dataset,
+    schedule: PretrainSchedule,
+    options: LoopOptions,
+    *,
+    checkpoint: str | Path | None = None,
+    live_dir: str | Path | None = None,
+    meta: Mapping[str, Any] | None = None,
+) -> TrainResult:
+    """Pre-train ``model`` (``UCFNet``) on source items with ground truth: ReLU, Mish, refinement."""
+    final_activation = "mish" if schedule.mish_steps else ("relu" if schedule.relu_steps else None)
+    phases = [
+        _trunk_phase("relu", model, schedule.relu_steps, schedule.lr, schedule.stage_weights,
+                     schedule.milestones, schedule.gamma, "relu"),
+        _trunk_phase("mish", model, schedule.mish_steps, schedule.lr, schedule.stage_weights,
+                     schedule.milestones, schedule.gamma, "mish"),
+        _refine_phase(model, schedule.refine_steps, schedule.refine_lr, schedule.milestones, schedule.gamma,
+                      final_activation),
+    ]
+    return train({"stereo": model}, phases, dataset, options, checkpoint=checkpoint, live_dir=live_dir,
+                 meta=meta, fingerprint={"stage_weights": dict(schedule.stage_weights)},
+                 description="pretrain")
+
+
+def adapt(
+    model: nn.Module,
+    area: nn.Module | None,
+    dataset: Dataset,
+    schedule: AdaptSchedule,
+    options: LoopOptions,
+    *,
+    checkpoint: str | Path | None = None,
+    live_dir: str | Path | None = None,
+    meta: Mapping[str, Any] | None = None,
+) -> TrainResult:
+    """Adapt ``model`` (and re-train ``area``) on pseudo-labelled target items (disparity 0 = no label).
+
+    The activation is left as it is (Mish after pre-training). With ``area`` None or
+    ``schedule.area_steps == 0`` the area phase is skipped.
+    """
+    if len(dataset) == 0:  # type: ignore[arg-type]
+        raise DatasetError("adaptation: the pseudo-label dataset is empty; expected labelled pairs")
+    if schedule.area_steps > 0 and area is None:
+        raise ConfigError("area_steps > 0 but no area-level network was given; set area_steps to 0 "
+                          "or pass the area network to re-train")
+    phases = [
+        _trunk_phase("trunk", model, schedule.trunk_steps, schedule.trunk_lr, schedule.stage_weights, (),
+                     schedule.gamma),
+        _refine_phase(model, schedule.refine_steps, schedule.refine_lr, (), schedule.gamma, None),
+    ]
+    networks: dict[str, nn.Module] = {"stereo": model}
+    if area is not None:
+        networks["area"] = area
+        phases.append(area_phase(model, area, schedule.area_steps, schedule.area_lr, schedule.area_milestones,
+                                 schedule.gamma, schedule.delta))
+    return train(networks, phases, dataset, options, checkpoint=checkpoint, live_dir=live_dir, meta=meta,
+                 fingerprint={"stage_weights": dict(schedule.stage_weights), "delta": schedule.delta},
+                 description="adapt")
