@@ -202,7 +202,7 @@ def test_search_range_and_uniform_hypotheses() -> None:
     low, high = stage.search_range(disparity, torch.zeros(1, 2, 2))
     assert torch.allclose(high - low, torch.full_like(low, 7.0))  # widened to N − 1 = 7 pixels
     hypotheses = uniform_hypotheses(torch.zeros(1, 1, 1), torch.full((1, 1, 1), 14.0), 8)
-    assert hypotheses.flatten().tolist() == [0.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0]
+    torch.testing.assert_close(hypotheses.flatten(), torch.arange(0.0, 15.0, 2.0))
 
 
 def test_fast_kernels_are_exact() -> None:

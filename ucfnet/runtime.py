@@ -14,12 +14,13 @@ from pathlib import Path
 
 import torch
 
-from ucfnet.config import Params, load_params
+from ucfnet.config import Params, load_params, params_hash
 from ucfnet.data.manifest import read_manifest
 from ucfnet.data.pairs import StereoPair
 from ucfnet.data.specs import manifest_path, spec_name
 from ucfnet.devices import resolve_device
 from ucfnet.errors import DatasetError, UCFNetError
+from ucfnet.training.schedules import LoopOptions
 from ucfnet.training.seeding import seed_everything
 
 DATA_ROOT = Path("data")
@@ -80,3 +81,24 @@ def target_pairs(params: Params, data_root: Path = DATA_ROOT) -> list[StereoPair
 def round_dir(round_name: str) -> Path:
     """Folder of one adaptation round's outputs."""
     return RUNS / "rounds" / round_name
+
+
+def loop_options(params: Params, batch_size: int, checkpoint_every: int = 100, num_workers: int = 0) -> LoopOptions:
+    """The training-loop options of a stage from the common params."""
+    return LoopOptions(
+        seed=params.common.seed, batch_size=batch_size, device=params.common.device,
+        amp=params.common.mixed_precision, checkpoint_every=checkpoint_every, num_workers=num_workers,
+    )
+
+
+def resume_path(stage_dir: Path, *fingerprints: object) -> Path:
+    """The resume checkpoint of a training stage, keyed by what the run depends on.
+
+    A changed param or input model gives another file, so a stale resume state is never picked up.
+    """
+    return stage_dir / f"resume-{params_hash({'parts': [str(part) for part in fingerprints]})}.pt"
+
+
+def finish_training(resume: Path) -> None:
+    """Drop the resume checkpoint once the stage's final model is written."""
+    resume.unlink(missing_ok=True)

@@ -12,7 +12,7 @@ ACTIVATIONS = ("relu", "mish")
 
 def scale(channels: int, width: float, minimum: int = 1) -> int:
     """``channels`` scaled by ``width`` and rounded; exact at ``width=1.0``, never below ``minimum``."""
-    return max(minimum, int(round(channels * width)))
+    return max(minimum, round(channels * width))
 
 
 class Activation(nn.Module):

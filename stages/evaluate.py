@@ -1,0 +1,51 @@
+"""DVC stage `evaluate`: every model on every labelled target — tables, sparsification curves, figures, report."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from ucfnet.atomic import atomic_directory, atomic_path
+from ucfnet.data.specs import spec_name
+from ucfnet.evaluation import EvaluationInputs, RoundInputs, SparsificationSettings, run_evaluation
+from ucfnet.runtime import DATA_ROOT, METRICS, RUNS, round_dir, run_stage, start_stage
+
+REPORT_DIR = Path("docs") / "report"
+PLOTS_DIR = Path("plots")
+
+
+def _copy_tree(source: Path, target: Path) -> None:
+    with atomic_directory(target) as tmp:
+        shutil.copytree(source, tmp, dirs_exist_ok=True)
+
+
+def main() -> None:
+    ctx = start_stage("evaluate")
+    params = ctx.params
+    models = {"pretrained": RUNS / "area_net" / "model.pt"}
+    models.update({name: round_dir(name) / "model.pt" for name in params.round_names})
+    inputs = EvaluationInputs(
+        models=models,
+        targets=[(spec_name(spec), spec) for spec in params.evaluate.targets],
+        data_root=DATA_ROOT,
+        device=params.common.device,
+        rounds=[RoundInputs(name, round_dir(name) / "labels", round_dir(name) / "predictions")
+                for name in params.round_names],
+        mono_metrics_path=METRICS / "mono.json",
+        sparsification=SparsificationSettings(
+            step=params.evaluate.sparsification_step,
+            sgbm_num_disparities=params.evaluate.sgbm_num_disparities,
+            sgbm_block_size=params.evaluate.sgbm_block_size,
+        ),
+    )
+    out_dir = RUNS / "evaluate"
+    run_evaluation(inputs, out_dir)
+    # The small, diffable and committable parts go where DVC and Git readers look for them.
+    with atomic_path(METRICS / "evaluate.json") as tmp:
+        shutil.copyfile(out_dir / "metrics.json", tmp)
+    _copy_tree(out_dir / "plots", PLOTS_DIR)
+    _copy_tree(out_dir / "report", REPORT_DIR)
+
+
+if __name__ == "__main__":
+    run_stage(main)

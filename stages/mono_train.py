@@ -1,0 +1,66 @@
+"""DVC stage `mono_train`: a monocular depth network trained on the final model's pseudo-labels alone.
+
+With ``mono.compare`` it also trains the same network, with the same schedule, on the ground truth
+and on the dense unfiltered predictions (the paper's comparison), all scored on held-out images.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from ucfnet.checkpoints import load_checkpoint, save_checkpoint
+from ucfnet.errors import DatasetError
+from ucfnet.ledger import write_json
+from ucfnet.models import MonoDepthNet
+from ucfnet.mono_experiment import SUPERVISIONS, evaluate_mono, focal_baseline_metres, write_supervision_sets
+from ucfnet.runtime import METRICS, RUNS, dataset_pairs, loop_options, run_stage, start_stage
+from ucfnet.training.mono import DepthTargets, train_mono
+from ucfnet.training.schedules import MonoSchedule, epochs_to_steps
+from ucfnet.training.stereo import stereo_dataset
+
+log = logging.getLogger("ucfnet.stages.mono_train")
+
+MONO_DATASET = "synthetic-target"
+FINAL_MODEL = RUNS / "iterate" / "model.pt"
+
+
+def main() -> None:
+    ctx = start_stage("mono_train")
+    params, mono_params = ctx.params, ctx.params.mono
+    final_round = params.rounds[params.final_round]
+    pairs = dataset_pairs(MONO_DATASET)
+    train_pairs = [pair for pair in pairs if pair.split != "test"]
+    test_pairs = [pair for pair in pairs if pair.split == "test"]
+    if not test_pairs:
+        raise DatasetError(f"{MONO_DATASET}: no held-out pair; set prepare.target_test_pairs > 0")
+    out_dir = RUNS / "mono"
+    labels = write_supervision_sets(
+        load_checkpoint(FINAL_MODEL, ctx.device), train_pairs, out_dir / "supervision",
+        method=final_round.filter, threshold=final_round.threshold, device=ctx.device,
+    )
+    focal_baseline = focal_baseline_metres(pairs)
+    supervisions = SUPERVISIONS if mono_params.compare else SUPERVISIONS[:1]
+    results = {}
+    for supervision in supervisions:
+        label_paths = None if supervision == "ground_truth" else labels[supervision]
+        used = train_pairs if label_paths is None else [p for p in train_pairs if p.pair_id in label_paths]
+        mono = MonoDepthNet(width=mono_params.width, max_depth=mono_params.max_depth)
+        items = DepthTargets(
+            stereo_dataset(used, mono_params.crop, True, params.common.seed, label_paths), focal_baseline
+        )
+        schedule = MonoSchedule(
+            steps=epochs_to_steps(mono_params.epochs, len(used), mono_params.batch_size), lr=mono_params.lr,
+            silog_lambda=mono_params.silog_lambda, crop_hw=mono_params.crop,
+        )
+        result = train_mono(mono, items, schedule, loop_options(params, mono_params.batch_size),
+                            live_dir=out_dir / "live" / supervision)
+        metrics = evaluate_mono(mono.to(ctx.device), test_pairs, focal_baseline, ctx.device, mono_params.max_depth)
+        results[supervision] = {**metrics, "train_pairs": len(used), "steps": result.global_step}
+        name = "model.pt" if supervision == "pseudo_label" else f"model_{supervision}.pt"
+        save_checkpoint(out_dir / name, stereo=None, mono=mono.cpu(), meta={"supervision": supervision})
+        log.info("mono (%s): AbsRel %.3f, δ<1.25 %.3f", supervision, metrics["abs_rel"], metrics["a1"])
+    write_json(METRICS / "mono.json", results)
+
+
+if __name__ == "__main__":
+    run_stage(main)
