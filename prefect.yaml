@@ -11,7 +11,7 @@ prefect-version: 3.9.4
 build: null
 push: null
 
-# The code is this checkout; a worker runs the flows in the directory `prefect deploy` ran in.
+# The code is this checkout: each flow run starts in the worker's directory ($PWD, resolved at run time).
 pull:
   - prefect.deployments.steps.set_working_directory:
       directory: "{{ $PWD }}"
@@ -27,6 +27,7 @@ deployments:
     description: Move new pairs from data/inbox into data/ingested, then start an adaptation round.
     entrypoint: flows/ingest.py:ingest_flow
     tags: [ucfnet, ingest]
+    concurrency_limit: 1  # a slow adaptation round must not overlap the next scheduled ingest
     parameters:
       root: "."
       inbox: data/inbox

@@ -7,7 +7,8 @@
 
 Prints the median forward time over ``--runs`` timed runs after one warm-up (batch 1, under
 ``torch.inference_mode``), the process's peak RSS (``resource.getrusage``), and the parameter
-counts with and without the refinement module. ``--profile`` adds torch's per-operator table.
+counts with and without the refinement module. Batch-norm statistics are first calibrated on the
+input (see ``calibrate_batch_norm``), as a trained network's would be. ``--profile`` adds torch's per-operator table.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import sys
 import time
 
 import torch
+from torch import nn
 from tqdm import tqdm
 
 from ucfnet.models import UCFNet
@@ -29,6 +31,26 @@ def _peak_rss_mib() -> float:
     """Peak resident set size of this process (``ru_maxrss`` is KiB on Linux, bytes on macOS)."""
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return peak / (1024.0 * 1024.0) if sys.platform == "darwin" else peak / 1024.0
+
+
+def calibrate_batch_norm(model: UCFNet, left: torch.Tensor, right: torch.Tensor) -> None:
+    """Set every batch norm's running statistics to those of one pass over the input.
+
+    A freshly initialised network in eval mode normalises with mean 0 / variance 1, so its
+    activations grow layer after layer to magnitudes where Mish's exp underflows into subnormal
+    floats, which are many times slower. Calibrated statistics give the activation scales of a
+    trained network, so the timing reflects real use.
+    """
+    norms = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    for norm in norms:
+        norm.reset_running_stats()
+        norm.momentum = None  # cumulative average: after one batch, exactly its statistics
+    model.train()
+    with torch.no_grad():
+        model(left, right)
+    for norm in norms:
+        norm.momentum = 0.1
+    model.eval()
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -49,6 +71,7 @@ def main(argv: list[str] | None = None) -> None:
     refinement = sum(p.numel() for p in model.refinement_parameters())
     left = torch.rand(1, 3, args.height, args.width)
     right = torch.roll(left, shifts=-8, dims=-1)
+    calibrate_batch_norm(model, left, right)
     rss_before = _peak_rss_mib()
 
     times, cpu_times = [], []

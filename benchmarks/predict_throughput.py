@@ -4,7 +4,8 @@ Every measurement gets a fresh local Dask cluster (one thread a worker, separate
 a worker's peak RSS (``ru_maxrss``) belongs to that run alone. The same pairs are predicted at
 each worker count; two set sizes show whether a worker's memory grows with the number of pairs
 (it should not: a worker holds one shard's pair at a time). Throughput counts the whole flow
-(shard tasks, checkpoint loads, gathering the store), not the cluster's start-up. Run from the
+(shard tasks, checkpoint loads, gathering the store), not the cluster's start-up or the workers'
+first imports. Run from the
 repository root::
 
     python benchmarks/predict_throughput.py            # sizes 8 and 24, workers 1 and 2
@@ -37,6 +38,11 @@ from ucfnet.data.formats import write_image  # noqa: E402
 from ucfnet.models import UCFNet  # noqa: E402
 
 
+def _warm_up() -> None:
+    # Import what a shard task needs before the clock starts: module loading is start-up cost.
+    import flows.predict_shards  # noqa: F401
+
+
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
 
@@ -52,6 +58,7 @@ def measure(workdir: Path, n_pairs: int, n_workers: int, shard_size: int) -> tup
     """(pairs per second, largest worker peak RSS in MiB) for one flow run on a fresh cluster."""
     with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
                       dashboard_address=None) as cluster, Client(cluster) as client:
+        client.run(_warm_up)
         start = time.perf_counter()
         result = predict_shards_flow(
             checkpoint="model.pt", dataset=f"pairs:pairs{n_pairs}", out_dir=f"out/{n_pairs}-{n_workers}",

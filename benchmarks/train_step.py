@@ -9,7 +9,8 @@ setting runs in its own process, so one peak does not hide the other::
         --small-width-px 384 --repeats 5
     python benchmarks/train_step.py --only small --device cuda --amp
 
-A benchmark, not a test: on a shared machine take the medians as indicative.
+A benchmark, not a test: on a shared machine take the medians as indicative; the CPU time per
+step (all threads) is less sensitive to other jobs than the wall time.
 """
 
 from __future__ import annotations
@@ -47,11 +48,11 @@ def measure(max_disp: int, width: float, height: int, width_px: int, batch: int,
     disparity = torch.full((batch, height, width_px), 8.0, device=device)
     batch_dict = {"left": left, "right": right, "disparity": disparity}
     use_amp = amp and device.type == "cuda"
-    times = []
+    times, cpu_times = [], []
     for index in range(warmup + repeats):
         if device.type == "cuda":
             torch.cuda.synchronize()
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         with torch.autocast("cuda", dtype=torch.bfloat16, enabled=use_amp):
             loss, _ = loss_fn(model, batch_dict)
         optimizer.zero_grad(set_to_none=True)
@@ -61,10 +62,13 @@ def measure(max_disp: int, width: float, height: int, width_px: int, batch: int,
             torch.cuda.synchronize()
         if index >= warmup:
             times.append(time.perf_counter() - start)
+            cpu_times.append(time.process_time() - start_cpu)
     result = {
         "max_disp": max_disp, "width": width, "height": height, "width_px": width_px, "batch": batch,
         "threads": torch.get_num_threads(), "device": str(device), "amp": use_amp,
         "median_s": statistics.median(times), "min_s": min(times), "max_s": max(times), "steps": len(times),
+        # CPU seconds of all threads: less sensitive than wall time to other jobs on a shared machine
+        "median_cpu_s": statistics.median(cpu_times),
         "peak_rss_mb": _peak_rss_mb(),
         "parameters": sum(p.numel() for p in model.parameters()),
     }
@@ -117,7 +121,8 @@ def main() -> None:
             print(f"{which:5s} {r['height']}x{r['width_px']} batch {r['batch']} max_disp {r['max_disp']} "
                   f"width {r['width']} ({r['parameters'] / 1e6:.2f} M params), {r['threads']} threads, "
                   f"{r['device']}{' bf16' if r['amp'] else ''}: median {r['median_s']:.3f} s/step "
-                  f"(min {r['min_s']:.3f}, max {r['max_s']:.3f}, {r['steps']} steps), "
+                  f"(min {r['min_s']:.3f}, max {r['max_s']:.3f}, {r['steps']} steps; median CPU time "
+                  f"{r['median_cpu_s']:.3f} s), "
                   f"peak RSS {r['peak_rss_mb']:.0f} MB{extra}")
             print(json.dumps(r))
 

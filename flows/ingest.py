@@ -26,6 +26,11 @@ from ucfnet.report import Table, markdown_table
 
 SUMMARY_KEY = "ucfnet-ingest"
 
+#: stages re-run after an ingest even if DVC does not track data/ingested as their dependency:
+#: ``manifests`` rescans every target spec, so new pairs reach the rounds; when nothing it
+#: reads changed its outputs stay identical and DVC skips everything downstream
+DEFAULT_REFRESH = ("manifests",)
+
 
 @functools.cache
 def _as_task(step: Callable[..., Any]) -> Task:
@@ -58,17 +63,24 @@ def ingest_flow(
     orphan_grace_seconds: float = 3600.0,
     run_pipeline: bool = True,
     pipeline_targets: list[str] | None = None,
+    refresh_stages: list[str] | None = None,
     stage_retries: int = 1,
 ) -> dict[str, Any]:
     """Ingest the inbox under ``root`` (paths relative to it) and, if anything new was accepted
-    and ``run_pipeline`` is set, reproduce the pipeline (``pipeline_targets``: only those stages).
+    and ``run_pipeline`` is set, reproduce the pipeline (``pipeline_targets``: only those stages;
+    ``refresh_stages``, default :data:`DEFAULT_REFRESH`, are forced so they rescan the data).
 
-    Returns counts (``accepted``, ``recovered``, ``quarantined``, ``waiting``) and the accepted ids.
+    Returns counts (``accepted``, ``recovered``, ``quarantined``, ``waiting``), the accepted ids and
+    ``busy`` (another ingest held the lock, so this run did nothing).
     """
     logger = get_run_logger()
     paths = ingest.IngestPaths.under(root, inbox=inbox, target=target, quarantine=quarantine)
-    report = ingest.ingest_inbox(paths, min_age_seconds=min_age_seconds,
-                                 orphan_grace_seconds=orphan_grace_seconds, run_step=_as_task)
+    try:
+        report = ingest.ingest_inbox(paths, min_age_seconds=min_age_seconds,
+                                     orphan_grace_seconds=orphan_grace_seconds, run_step=_as_task)
+    except ingest.IngestBusyError as busy:
+        logger.warning("%s; this run does nothing", busy)
+        return {"accepted": 0, "recovered": 0, "quarantined": 0, "waiting": 0, "pair_ids": [], "busy": True}
     for item in report.quarantined:
         logger.warning("quarantined %s: %s", item.inbox_file, item.reason)
     if report.waiting:
@@ -76,10 +88,12 @@ def ingest_flow(
     create_markdown_artifact(_summary(report), key=SUMMARY_KEY, description=f"Ingest of {paths.inbox}")
     new = [p.pair_id for p in report.accepted + report.recovered]
     summary = {"accepted": len(report.accepted), "recovered": len(report.recovered),
-               "quarantined": len(report.quarantined), "waiting": len(report.waiting), "pair_ids": new}
+               "quarantined": len(report.quarantined), "waiting": len(report.waiting), "pair_ids": new,
+               "busy": False}
     if new and run_pipeline:
         logger.info("%d new pairs in %s: starting the pipeline", len(new), paths.target)
-        pipeline_flow(root=root, targets=pipeline_targets, retries=stage_retries)
+        refresh = list(DEFAULT_REFRESH if refresh_stages is None else refresh_stages)
+        pipeline_flow(root=root, targets=pipeline_targets, force=refresh, retries=stage_retries)
     elif not new:
         logger.info("nothing new in %s", paths.inbox)
     return summary

@@ -28,16 +28,16 @@ TAIL_LINES = 15
 
 
 @task(cache_policy=NO_CACHE)
-def run_stage(root: str, stage: str) -> dict[str, Any]:
-    """``dvc repro --single-item STAGE``, its output streamed to the task's log."""
+def run_stage(root: str, stage: str, force: bool = False) -> dict[str, Any]:
+    """``dvc repro --single-item [--force] STAGE``, its output streamed to the task's log."""
     logger = get_run_logger()
     started = time.monotonic()
-    code, lines = run_dvc(["repro", "--single-item", stage], root, logger.info)
+    code, lines = run_dvc(["repro", "--single-item", *(["--force"] if force else []), stage], root, logger.info)
     seconds = round(time.monotonic() - started, 2)
     if code != 0:
         tail = "\n".join(lines[-TAIL_LINES:])
         raise StageFailedError(f"DVC stage {stage!r} failed (exit code {code}) in {root}:\n{tail}")
-    status = "cached" if any(SKIPPED_MARK in line for line in lines) else "ran"
+    status = "cached" if any(SKIPPED_MARK in line for line in lines) else "forced" if force else "ran"
     return {"stage": stage, "status": status, "seconds": seconds}
 
 
@@ -52,6 +52,7 @@ def publish_artifacts(root: str, stage_runs: list[dict[str, Any]], metrics_files
 def pipeline_flow(
     root: str = ".",
     targets: list[str] | None = None,
+    force: list[str] | None = None,
     retries: int = 1,
     retry_delay_seconds: float = 10.0,
     metrics_files: list[str] | None = None,
@@ -59,16 +60,24 @@ def pipeline_flow(
 ) -> list[dict[str, Any]]:
     """Reproduce the DVC pipeline in ``root`` stage by stage (``targets``: only those stages and
     their upstream). Stages run one at a time because DVC locks the repository per ``repro``.
+    Stages in ``force`` run even when DVC finds them current (``--force``); their downstream
+    still re-runs only if the forced stage's outputs changed.
 
     ``metrics_files`` (default :data:`DEFAULT_METRICS`) are JSON files shown as tables, and
     ``report_images`` (default :data:`DEFAULT_IMAGES`) glob patterns of PNGs shown as images;
     missing ones are skipped. Paths are relative to ``root``.
 
-    Returns one row a stage: ``stage``, ``status`` (ran / cached / failed / not run), ``seconds``.
+    Returns one row a stage: ``stage``, ``status`` (ran / cached / forced / failed / not run),
+    ``seconds``.
     Raises :class:`StageFailedError` after the artifacts are written when a stage fails for good.
     """
     logger = get_run_logger()
     order = stage_order(root, targets)
+    forced = set(force or ())
+    if forced - set(order):
+        unknown = forced - set(stage_order(root))  # outside ``targets`` is fine; not a stage is not
+        if unknown:
+            raise StageFailedError(f"cannot force {', '.join(sorted(unknown))}: no such stage in {root}")
     logger.info("DVC stage order: %s", " → ".join(order))
     runs: list[dict[str, Any]] = []
     failure: BaseException | None = None
@@ -78,7 +87,7 @@ def pipeline_flow(
             continue
         state = run_stage.with_options(
             task_run_name=f"dvc-repro-{stage}", retries=retries, retry_delay_seconds=retry_delay_seconds,
-        )(root, stage, return_state=True)
+        )(root, stage, stage in forced, return_state=True)
         if state.is_completed():
             runs.append(state.result())
         else:

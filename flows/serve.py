@@ -40,7 +40,7 @@ def build_deployments(args: argparse.Namespace) -> list[Any]:
     )
     return [
         ingest_flow.to_deployment(
-            name=args.name, **schedule, tags=["ucfnet", "ingest"],
+            name=args.name, **schedule, tags=["ucfnet", "ingest"], concurrency_limit=1,
             parameters={"root": args.root, "run_pipeline": not args.no_pipeline, "min_age_seconds": args.min_age},
             description="Move new pairs from data/inbox into data/ingested, then start an adaptation round.",
         ),

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import logging
+import shutil
 
+from ucfnet.atomic import atomic_path
 from ucfnet.checkpoints import file_checksum, load_checkpoint, save_checkpoint
 from ucfnet.config import params_hash
 from ucfnet.labels import usable_label_paths
@@ -21,6 +24,8 @@ from ucfnet.runtime import (
 from ucfnet.training.schedules import AdaptSchedule, epochs_to_steps
 from ucfnet.training.stereo import adapt, stereo_dataset
 
+log = logging.getLogger("ucfnet.stages.adapt")
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
@@ -30,12 +35,21 @@ def main() -> None:
     params, round_params = ctx.params, ctx.params.rounds[args.round]
     labels = usable_label_paths(round_dir(args.round) / "labels")
     pairs = [pair for pair in target_pairs(params) if pair.pair_id in labels]
+    out_dir = round_dir(args.round)
+    if not pairs:
+        # Every label of the round was empty (the paper's tunnel case, for all images): nothing to
+        # learn from, so the round passes its input model on unchanged rather than failing.
+        log.warning("round %s: no pair has a usable pseudo-label; the model is passed on unchanged", args.round)
+        with atomic_path(out_dir / "model.pt") as tmp:
+            shutil.copyfile(round_params.input_model, tmp)
+        write_json(METRICS / "rounds" / args.round / "adapt.json", {"steps": 0, "labelled_pairs": 0})
+        return
     checkpoint = load_checkpoint(round_params.input_model)
     stereo, area = checkpoint.stereo, checkpoint.area
     batch = round_params.batch_size
 
     def steps(epochs: int) -> int:
-        return epochs_to_steps(epochs, len(pairs), batch) if epochs and pairs else 0
+        return epochs_to_steps(epochs, len(pairs), batch) if epochs else 0
 
     schedule = AdaptSchedule(
         trunk_steps=steps(round_params.epochs),
@@ -44,7 +58,6 @@ def main() -> None:
         trunk_lr=round_params.lr, refine_lr=round_params.refine_lr, area_lr=round_params.area_lr,
         delta=params.area_net.delta, crop_hw=round_params.crop, stage_weights=params.pretrain.loss_weights,
     )
-    out_dir = round_dir(args.round)
     resume = resume_path(out_dir, params_hash(round_params), file_checksum(round_params.input_model),
                          sorted(labels), params.common.seed)
     result = adapt(

@@ -208,12 +208,13 @@ def test_run_evaluation_writes_metrics_plots_figures_and_report(middlebury: str,
     assert list(rounds["model"]) == ["pretrained", "round r1"] and list(rounds["round_index"]) == [0, 1]
     assert rounds["mb"].iloc[1] == pytest.approx(metrics["mb"]["round r1"]["d1_all"])
 
-    report = (out / "report.md").read_text()
+    report = (out / "report" / "report.md").read_text()
+    assert summary["report"] == out / "report" / "report.md"
     links = _image_links(report)
     assert len(links) == 3
     for link in links:
         assert not Path(link).is_absolute()
-        png = out / link
+        png = out / "report" / link
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert png.stat().st_size > 5_000
         image = cv2.imread(str(png))

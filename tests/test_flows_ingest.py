@@ -12,15 +12,20 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import yaml
 from prefect.artifacts import Artifact
+from prefect.client.schemas.schedules import CronSchedule
+from prefect.flows import load_flow_from_entrypoint
 from prefect.testing.utilities import prefect_test_harness
 
 from flows.ingest import SUMMARY_KEY, ingest_flow
+from flows.serve import build_deployments, parse_args
 from ucfnet import ingest
 from ucfnet.data.pairs import pair_id_for
 
 OLD = time.time() - 7200
 PY = sys.executable
+REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="session")
@@ -108,22 +113,52 @@ def test_crash_after_copy_then_rerun(prefect_server, tmp_path: Path, monkeypatch
 
 
 def test_new_pairs_start_the_pipeline(prefect_server, tmp_path: Path) -> None:
+    # Like the real project: `manifests` rescans the data but does not list data/ingested as a
+    # dependency, so the ingest forces it; `adapt` re-runs only because its output changed.
     env = {**os.environ, "DVC_NO_ANALYTICS": "1"}
     subprocess.run(["git", "init", "-q"], cwd=tmp_path, check=True, env=env)
     subprocess.run([PY, "-m", "dvc", "init", "-q"], cwd=tmp_path, check=True, env=env)
-    (tmp_path / "count.py").write_text(
-        "import pathlib\n"
-        "n = len(list(pathlib.Path('data/ingested/left').iterdir()))\n"
-        "pathlib.Path('count.txt').write_text(str(n))\n"
-        "open('ran.log', 'a').write('count\\n')\n"
+    (tmp_path / "step.py").write_text(
+        "import pathlib, sys\n"
+        "name = sys.argv[1]\n"
+        "open('ran.log', 'a').write(name + '\\n')\n"
+        "if name == 'manifests':\n"
+        "    n = len(list(pathlib.Path('data/ingested/left').iterdir()))\n"
+        "    pathlib.Path('count.txt').write_text(str(n))\n"
+        "else:\n"
+        "    pathlib.Path('adapted.txt').write_text(pathlib.Path('count.txt').read_text())\n"
     )
     (tmp_path / "dvc.yaml").write_text(
-        f"stages:\n  count:\n    cmd: {PY} count.py\n    deps:\n      - data/ingested\n"
-        "    outs:\n      - count.txt\n"
+        f"stages:\n  manifests:\n    cmd: {PY} step.py manifests\n    outs:\n      - count.txt\n"
+        f"  adapt:\n    cmd: {PY} step.py adapt\n    deps:\n      - count.txt\n"
+        "    outs:\n      - adapted.txt\n"
     )
     _inbox(tmp_path)
     ingest_flow(root=str(tmp_path), min_age_seconds=0, stage_retries=0)
-    assert (tmp_path / "count.txt").read_text() == "2"
+    assert (tmp_path / "adapted.txt").read_text() == "2"
+    _png(tmp_path / "data" / "inbox" / "left" / "new.png", 300)
+    _png(tmp_path / "data" / "inbox" / "right" / "new.png", 301)
     summary = ingest_flow(root=str(tmp_path), min_age_seconds=0, stage_retries=0)
-    assert summary["accepted"] == 0
-    assert (tmp_path / "ran.log").read_text().split() == ["count"]  # nothing new: no second round
+    assert summary["accepted"] == 1 and (tmp_path / "adapted.txt").read_text() == "3"
+    summary = ingest_flow(root=str(tmp_path), min_age_seconds=0, stage_retries=0)
+    assert summary["accepted"] == 0  # nothing new: no pipeline run
+    assert (tmp_path / "ran.log").read_text().split() == ["manifests", "adapt"] * 2
+
+
+def test_schedule_in_serve_and_prefect_yaml() -> None:
+    ingest_deployment, *on_demand = build_deployments(parse_args(["--cron", "0 * * * *", "--no-pipeline"]))
+    assert ingest_deployment.schedules[0].schedule.cron == "0 * * * *"
+    assert ingest_deployment.parameters["run_pipeline"] is False
+    assert all(not d.schedules for d in on_demand)
+    every_minute = build_deployments(parse_args(["--interval", "60"]))[0]
+    assert every_minute.schedules[0].schedule.interval.total_seconds() == 60
+
+    spec = yaml.safe_load((REPO / "prefect.yaml").read_text())
+    by_name = {d["name"]: d for d in spec["deployments"]}
+    ingest_spec = by_name["ucfnet-ingest"]
+    assert ingest_spec["entrypoint"] == "flows/ingest.py:ingest_flow"
+    CronSchedule(cron=ingest_spec["schedules"][0]["cron"])  # a valid cron string
+    for deployment in spec["deployments"]:
+        path, name = deployment["entrypoint"].split(":")
+        loaded = load_flow_from_entrypoint(str(REPO / path) + ":" + name)
+        assert set(deployment["parameters"]) <= set(loaded.parameters.properties)

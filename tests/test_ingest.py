@@ -206,3 +206,10 @@ def test_file_replaced_after_scan_is_left_for_the_next_run(paths: IngestPaths, m
     report = ingest_inbox(paths, min_age_seconds=0)
     assert not report.accepted and report.waiting == ["good0.png"]
     assert _inbox_files(paths) == ["left/good0.png", "right/good0.png"]
+
+
+def test_a_second_concurrent_ingest_is_refused(paths: IngestPaths) -> None:
+    _good_inbox(paths, 1)
+    with ingest.exclusive(paths), pytest.raises(ingest.IngestBusyError, match="running"):
+        ingest_inbox(paths, min_age_seconds=0)
+    assert len(ingest_inbox(paths, min_age_seconds=0).accepted) == 1  # the lock is released

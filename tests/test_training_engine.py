@@ -39,6 +39,12 @@ def test_same_config_gives_same_losses_and_weights() -> None:
     assert not _same_weights(net_a, net_c)
 
 
+def test_dataloader_workers_give_the_same_run() -> None:
+    net_a, run_a = run_tiny(None, None, steps_a=4, steps_b=1)
+    net_b, run_b = run_tiny(None, None, steps_a=4, steps_b=1, workers=1)
+    assert run_a.losses == run_b.losses and _same_weights(net_a, net_b)
+
+
 def test_stream_covers_each_item_once_per_epoch_and_shards_the_global_batch() -> None:
     single = list(_StreamBatches(7, seed=0, batch_size=4, ctx=DistributedContext(), first=0, last=7))
     keys = [key for batch in single for key in batch]  # 28 positions = 4 epochs of 7

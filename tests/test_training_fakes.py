@@ -77,10 +77,11 @@ def tiny_phases(net: TinyNet, steps_a: int, steps_b: int) -> list[Phase]:
 
 def run_tiny(checkpoint: Path | None, live_dir: Path | None, steps_a: int = 6, steps_b: int = 4,
              batch: int = 2, items: int = 5, seed: int = 3, every: int = 2, sleep: float = 0.0,
-             dropout: float = 0.2) -> tuple[TinyNet, TrainResult]:
+             dropout: float = 0.2, workers: int = 0) -> tuple[TinyNet, TrainResult]:
     torch.manual_seed(1234)  # the initial weights: the same in every process
     net = TinyNet(dropout=dropout)
-    options = LoopOptions(seed=seed, batch_size=batch, device="cpu", checkpoint_every=every, progress=False)
+    options = LoopOptions(seed=seed, batch_size=batch, device="cpu", checkpoint_every=every, progress=False,
+                          num_workers=workers)
     result = train({"mono": net}, tiny_phases(net, steps_a, steps_b), TinyData(items, seed=seed, sleep=sleep),
                    options, checkpoint=checkpoint, live_dir=live_dir, description="tiny")
     return net, result

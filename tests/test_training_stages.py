@@ -129,7 +129,6 @@ def test_area_net_trains_alone_on_the_error_mask(pairs: list) -> None:
     assert result.global_step == 3 and all(np.isfinite(result.losses))
     assert _changed(area_before, area.parameters())
     assert all(torch.equal(v, stereo.state_dict()[k]) for k, v in stereo_state.items())
-    assert not stereo.training  # frozen in eval mode
 
 
 def _labels(pairs: list, out: Path, keep_every: int = 3) -> dict[str, Path]:

@@ -480,9 +480,10 @@ def _example_panels(example: _Example, models: Sequence[str], first_round: Round
     before, after = models[0], models[-1]
     first = example.predictions[before]
     gt = example.gt
-    # One colour scale for every disparity panel, from the ground truth, so they compare by eye.
+    # One colour scale for every disparity panel (ground truth and the first prediction's bulk) so
+    # the panels compare by eye.
     valid = valid_ground_truth(gt)
-    upper = float(gt[valid].max()) if valid.any() else None
+    upper = max(float(gt[valid].max()) if valid.any() else 0.0, float(np.percentile(first.disparity, 99)))
     # The uncertainties shown are those the first round filtered with, so they explain its label.
     filtered, origin = first, before
     stored = _round_prediction(first_round, example.pair.pair_id) if first_round is not None else None
@@ -527,8 +528,9 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
 
     ``out_dir`` (replaced as a whole) receives ``metrics.json`` ({target: {model: metrics}}),
     ``sparsification.json`` ({target: {source: AUC}}), ``per_pair.csv``, DVC plots
-    ``plots/sparsification_<target>.csv`` and ``plots/rounds.csv``, PNG figures under
-    ``figures/`` and ``report.md``. Returns the metrics, AUCs and paths written.
+    ``plots/sparsification_<target>.csv`` and ``plots/rounds.csv``, and a self-contained
+    ``report/`` (``report.md`` linking ``report/figures/*.png`` relatively, so the folder can be
+    copied anywhere). Returns the metrics, AUCs and paths written.
     """
     device = resolve_device(config.device)
     models = dict(config.models)
@@ -619,7 +621,7 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
         first_round = config.rounds[0] if config.rounds else None
         for target, example in examples.items():
             path = example_grid(
-                tmp / "figures" / f"example_{target}.png",
+                tmp / "report" / "figures" / f"example_{target}.png",
                 _example_panels(example, model_names, first_round), ncols=3,
                 title=f"{target}: {example.pair.left.parent.name}/{example.pair.left.name}",
             )
@@ -628,7 +630,7 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
                                   "(errors clipped at 5 px; black = no ground truth or no label)."))
         if any(curves.values()):
             labelled = {t: {SOURCE_LABELS[s]: c for s, c in per.items()} for t, per in curves.items() if per}
-            path = sparsification_figure(tmp / "figures" / "sparsification.png", labelled)
+            path = sparsification_figure(tmp / "report" / "figures" / "sparsification.png", labelled)
             figures.append(Figure("Sparsification curves", path,
                                   f"D1_all of the pixels left after removing the most uncertain first "
                                   f"({ranked_model}); lower curves and AUCs are better."))
@@ -636,7 +638,7 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
         for target in targets:
             for key in dict.fromkeys([headlines[target], "d1_all"]):
                 series[f"{target} {METRIC_LABELS[key]}"] = [row.metrics[target][key] for row in iteration_rows]
-        path = rounds_figure(tmp / "figures" / "rounds.png", [row.model for row in iteration_rows], series)
+        path = rounds_figure(tmp / "report" / "figures" / "rounds.png", [row.model for row in iteration_rows], series)
         figures.append(Figure("Metrics per round", path, "Iteration 0 is the pretrained model."))
 
         tables = [cross_domain_table(metrics, headlines)]
@@ -653,11 +655,11 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
             f"{'Non-occluded' if config.non_occluded else 'All'} pixels with ground truth below the "
             "network's max disparity, pooled over every image of a target. See docs/evaluation.md."
         )
-        write_report(tmp, tables, figures, intro=intro)
+        write_report(tmp / "report", tables, figures, intro=intro)
     return {
         "metrics": metrics,
         "sparsification": aucs,
-        "report": out_dir / "report.md",
+        "report": out_dir / "report" / "report.md",
         "figures": [out_dir / Path(f.path).relative_to(tmp) for f in figures],
     }
 

@@ -21,6 +21,8 @@ and duplicates nothing, and a pair that really is sent twice is still quarantine
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import os
@@ -28,7 +30,7 @@ import shutil
 import stat
 import time
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -70,6 +72,10 @@ class IngestError(InputFileError):
     """The inbox, target or quarantine folder cannot be used as given."""
 
 
+class IngestBusyError(IngestError):
+    """Another ingest into the same target folder is running."""
+
+
 # ------------------------------------------------------------------------------------ records
 
 
@@ -92,6 +98,10 @@ class IngestPaths:
     def work(self) -> Path:
         # A sibling of the target, so renames stay on one filesystem and DVC never hashes it.
         return self.target.parent / f".{self.target.name}.ingest"
+
+    @property
+    def lock(self) -> Path:
+        return self.target.parent / f".{self.target.name}.ingest.lock"
 
     @property
     def journal(self) -> Path:
@@ -553,11 +563,27 @@ def _direct(step: Callable[..., T]) -> Callable[..., T]:
     return step
 
 
+@contextlib.contextmanager
+def exclusive(paths: IngestPaths) -> Iterator[None]:
+    """Hold the target's ingest lock (released by the OS even if the process is killed)."""
+    paths.lock.parent.mkdir(parents=True, exist_ok=True)
+    with open(paths.lock, "a") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError as error:
+            raise IngestBusyError(f"another ingest into {paths.target} is running (lock {paths.lock})") from error
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
 def ingest_inbox(
     paths: IngestPaths, *, min_age_seconds: float = 5.0, orphan_grace_seconds: float = 3600.0,
     run_step: Callable[[Callable[..., Any]], Callable[..., Any]] = _direct,
 ) -> IngestReport:
-    """One ingest run: recover, scan, validate, commit, quarantine.
+    """One ingest run: recover, scan, validate, commit, quarantine, holding the target's lock
+    (:class:`IngestBusyError` when another run holds it).
 
     ``run_step`` wraps each step before it is called (the Prefect flow makes each one a task),
     so the order of steps lives here only.
@@ -565,6 +591,14 @@ def ingest_inbox(
     for folder in (paths.target, paths.quarantine):
         if folder.exists() and not folder.is_dir():
             raise DatasetError(f"{folder} exists and is not a folder (expected the ingest {folder.name} folder)")
+    with exclusive(paths):
+        return _ingest_locked(paths, min_age_seconds, orphan_grace_seconds, run_step)
+
+
+def _ingest_locked(
+    paths: IngestPaths, min_age_seconds: float, orphan_grace_seconds: float,
+    run_step: Callable[[Callable[..., Any]], Callable[..., Any]],
+) -> IngestReport:
     report = IngestReport()
     report.recovered = run_step(recover)(paths)
     scan = run_step(scan_inbox)(paths, min_age_seconds, orphan_grace_seconds)

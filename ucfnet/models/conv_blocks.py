@@ -1,7 +1,7 @@
 """Decoder units of the area-level and monocular networks: conv + BN + ReLU, bilinear resize.
 
-Built on ``layers.conv_bn`` (shared with the stereo network); ReLU rather than the stereo net's
-switchable Mish, matching the ResNet-34 encoders these decoders sit on.
+ReLU rather than the stereo net's switchable Mish, matching the ResNet-34 encoders these decoders
+sit on; dilation is needed by Fold-ASPP.
 """
 
 from __future__ import annotations
@@ -10,12 +10,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ucfnet.models.layers import conv_bn
-
 
 def conv_bn_relu(in_channels: int, out_channels: int, kernel: int = 3, dilation: int = 1) -> nn.Sequential:
     """Convolution ("same" padding, no bias), batch norm, ReLU."""
-    return nn.Sequential(*conv_bn(in_channels, out_channels, kernel, 1, dilation), nn.ReLU(inplace=True))
+    padding = dilation * (kernel // 2)
+    return nn.Sequential(
+        nn.Conv2d(in_channels, out_channels, kernel, 1, padding, dilation, bias=False),
+        nn.BatchNorm2d(out_channels),
+        nn.ReLU(inplace=True),
+    )
 
 
 def resize_bilinear(x: torch.Tensor, size: torch.Size | tuple[int, int]) -> torch.Tensor:

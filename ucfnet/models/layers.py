@@ -97,7 +97,7 @@ def _parity_taps(weight: torch.Tensor, dim: int, parity: int) -> torch.Tensor:
     tap 1; odd outputs 2m+1 read input m through tap 2 and input m+1 through tap 0."""
     if parity == 0:
         return weight.narrow(dim, 1, 1)
-    return weight.flip(dim).narrow(dim, 0, 3)[(slice(None),) * dim + (slice(None, None, 2),)]
+    return weight.flip(dim)[(slice(None),) * dim + (slice(None, None, 2),)]
 
 
 class UpConv3d(nn.ConvTranspose3d):
@@ -122,10 +122,10 @@ class UpConv3d(nn.ConvTranspose3d):
             return F.conv_transpose3d(x, weight, bias, self.stride, self.padding, self.output_padding)
         batch, _, depth, height, width = x.shape
         padded = F.pad(x, (0, 1, 0, 1, 0, 1))
-        out = torch.empty(
-            batch, self.out_channels, 2 * depth, 2 * height, 2 * width,
-            dtype=x.dtype, device=x.device, memory_format=_memory_format(x),
-        )
+        # The output is written through its physical channels-last layout (B, D, 2, H, 2, W, 2, C):
+        # each parity is then a plain block copy; assigning to out[:, :, pd::2, ph::2, pw::2]
+        # directly is tens of times slower.
+        out = x.new_empty(batch, depth, 2, height, 2, width, 2, self.out_channels)
         regular = weight.transpose(0, 1)  # (C_out, C_in, k, k, k): a regular convolution's layout
         for pd in (0, 1):
             taps_d = _parity_taps(regular, 2, pd)
@@ -135,16 +135,9 @@ class UpConv3d(nn.ConvTranspose3d):
                     kernel = _parity_taps(taps_dh, 4, pw).contiguous()
                     kd, kh, kw = kernel.shape[2:]
                     source = padded[:, :, : depth + kd - 1, : height + kh - 1, : width + kw - 1]
-                    out[:, :, pd::2, ph::2, pw::2] = torch.mkldnn_convolution(
-                        source, kernel, bias, (0, 0, 0), (1, 1, 1), (1, 1, 1), 1
-                    )
-        return out
-
-
-def _memory_format(x: torch.Tensor) -> torch.memory_format:
-    if x.dim() == 5 and x.is_contiguous(memory_format=torch.channels_last_3d) and not x.is_contiguous():
-        return torch.channels_last_3d
-    return torch.contiguous_format
+                    part = torch.mkldnn_convolution(source, kernel, bias, (0, 0, 0), (1, 1, 1), (1, 1, 1), 1)
+                    out[:, :, pd, :, ph, :, pw] = part.permute(0, 2, 3, 4, 1)
+        return out.view(batch, 2 * depth, 2 * height, 2 * width, self.out_channels).permute(0, 4, 1, 2, 3)
 
 
 def conv_bn_3d(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1) -> ConvNorm:

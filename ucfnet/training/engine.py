@@ -235,7 +235,7 @@ def train(
     """Run ``phases`` in order over ``dataset``; resume from ``checkpoint`` when it exists.
 
     ``networks`` maps checkpoint roles (``stereo``, ``area``, ``mono``) to the networks; they are
-    moved to the device and trained in place. ``checkpoint`` is the resume file (rewritten every
+    moved to the device, trained in place and returned in eval mode. ``checkpoint`` is the resume file (rewritten every
     ``options.checkpoint_every`` steps and at every phase end, by rank 0 only); ``live_dir`` the
     DVCLive directory for the per-step ``loss`` / ``lr`` curves; ``fingerprint`` extra settings
     that a resumed run must share (loss weights, δ, …).
@@ -260,6 +260,7 @@ def train(
     start = int(state["global_step"]) if state else 0
     result = TrainResult(global_step=start, resumed_from=start, checkpoint=ckpt.path)
     if start >= total:
+        _release(networks.values())
         return result
 
     run = _Run(networks, dataset, options, ctx, device, ckpt, TrainingLog(
@@ -274,8 +275,16 @@ def train(
             phase_start = phase_end
     finally:
         run.log.close()
+    _release(networks.values())
     distributed.barrier(ctx)
     return result
+
+
+def _release(networks: Iterable[nn.Module]) -> None:
+    """Hand the networks back unfrozen and in eval mode, ready for inference or another stage."""
+    for net in networks:
+        net.requires_grad_(True)
+        net.eval()
 
 
 class _Run:
