@@ -91,7 +91,7 @@ iterate:
 
 mono:
   width: 0.25
-  max_depth: 80.0
+  max_depth: 10.0      # metres; the synthetic target spans about 0.8–9.6 m
   crop: [128, 256]
   batch_size: 4
   epochs: 4

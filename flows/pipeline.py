@@ -93,7 +93,8 @@ def pipeline_flow(
         else:
             failure = state.result(raise_on_failure=False)
             runs.append({"stage": stage, "status": "failed", "seconds": 0.0})
-    publish_artifacts(root, runs, list(metrics_files or DEFAULT_METRICS), list(report_images or DEFAULT_IMAGES))
+    publish_artifacts(root, runs, list(DEFAULT_METRICS if metrics_files is None else metrics_files),
+                      list(DEFAULT_IMAGES if report_images is None else report_images))
     if failure is not None:
         raise failure if isinstance(failure, BaseException) else StageFailedError(str(failure))
     return runs
@@ -104,9 +105,10 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--root", default=".", help="the DVC project (default: .)")
     parser.add_argument("--target", action="append", dest="targets", help="stage to reproduce (repeatable)")
+    parser.add_argument("--force", action="append", help="stage to run even if DVC finds it current (repeatable)")
     parser.add_argument("--retries", type=int, default=1, help="retries of a failed stage (default: 1)")
     args = parser.parse_args(argv)
-    pipeline_flow(root=args.root, targets=args.targets, retries=args.retries)
+    pipeline_flow(root=args.root, targets=args.targets, force=args.force, retries=args.retries)
 
 
 if __name__ == "__main__":

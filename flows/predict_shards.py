@@ -93,9 +93,14 @@ def _gather(store: Path, shard_dirs: list[Path], rows: list[dict[str, Any]]) -> 
 
 
 @flow(name="ucfnet-predict-shards-on-dask")
-def _predict_on_dask(checkpoint: str, shards: list[list[StereoPair]], out_dir: str, device: str,
-                     torch_threads: int) -> int:
-    with atomic_directory(out_dir) as store:
+def _predict_on_dask(checkpoint: str, dataset: str, root: str, data_root: str, out_dir: str,
+                     shard_size: int, device: str, torch_threads: int) -> dict[str, Any]:
+    # A subflow only so the task runner can be chosen from the outer flow's parameters; it takes
+    # the dataset spec rather than the pairs so the run's recorded parameters stay small.
+    base = Path(root)
+    shards = shard(_resolve_pairs(base, dataset, base / data_root), shard_size)
+    get_run_logger().info("%d shards of up to %d pairs", len(shards), shard_size)
+    with atomic_directory(base / out_dir) as store:
         shard_dirs = [store / f"shard-{k:05d}" for k in range(len(shards))]
         futures = [
             predict_shard.submit(checkpoint, pairs, str(shard_dir), device, k, torch_threads)
@@ -103,7 +108,7 @@ def _predict_on_dask(checkpoint: str, shards: list[list[StereoPair]], out_dir: s
         ]
         rows = [row for future in futures for row in future.result()]  # shard order = pair order
         _gather(store, shard_dirs, rows)
-    return len(rows)
+    return {"pairs": len(rows), "shards": len(shards), "out_dir": str(base / out_dir)}
 
 
 @flow(name="ucfnet-predict-shards")
@@ -125,19 +130,16 @@ def predict_shards_flow(
 
     Returns ``{"pairs", "shards", "out_dir"}``.
     """
-    logger = get_run_logger()
-    base = Path(root)
-    checkpoint_path, store = base / checkpoint, base / out_dir
+    checkpoint_path = Path(root) / checkpoint
     if not checkpoint_path.is_file():
         raise ConfigError(f"checkpoint {checkpoint_path} does not exist (expected a ucfnet checkpoint file)")
-    shards = shard(_resolve_pairs(base, dataset, base / data_root), shard_size)
+    if shard_size < 1:
+        raise ConfigError(f"shard_size={shard_size}: expected a positive number of pairs per shard")
     address = dask_address or os.environ.get(ADDRESS_ENV) or None
-    logger.info("%d shards of up to %d pairs on %s", len(shards), shard_size,
-                address or f"a local cluster of {n_workers} workers")
-    count = _predict_on_dask.with_options(task_runner=task_runner(n_workers, address, processes))(
-        str(checkpoint_path.resolve()), shards, str(store), device, torch_threads,
+    get_run_logger().info("predicting on %s", address or f"a local Dask cluster of {n_workers} workers")
+    return _predict_on_dask.with_options(task_runner=task_runner(n_workers, address, processes))(
+        str(checkpoint_path.resolve()), dataset, root, data_root, out_dir, shard_size, device, torch_threads,
     )
-    return {"pairs": count, "shards": len(shards), "out_dir": str(store)}
 
 
 def main(argv: list[str] | None = None) -> None:

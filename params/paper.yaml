@@ -94,7 +94,7 @@ iterate:
 
 mono:
   width: 0.25
-  max_depth: 80.0
+  max_depth: 20.0      # metres (synthetic target); 80 for KITTI
   crop: [256, 512]
   batch_size: 8
   epochs: 20
