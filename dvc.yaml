@@ -23,6 +23,7 @@ stages:
       - ucfnet/data
       - data/synthetic
       - data/middlebury-motorcycle
+      - data/ingested            # pairs the Prefect ingest flow accepted (add pairs:data/ingested to targets)
     params:
       - pretrain.dataset
       - area_net.dataset

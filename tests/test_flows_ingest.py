@@ -16,7 +16,6 @@ import yaml
 from prefect.artifacts import Artifact
 from prefect.client.schemas.schedules import CronSchedule
 from prefect.flows import load_flow_from_entrypoint
-from prefect.testing.utilities import prefect_test_harness
 
 from flows.ingest import SUMMARY_KEY, ingest_flow
 from flows.serve import build_deployments, parse_args
@@ -26,12 +25,6 @@ from ucfnet.data.pairs import pair_id_for
 OLD = time.time() - 7200
 PY = sys.executable
 REPO = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="session")
-def prefect_server():
-    with prefect_test_harness(server_startup_timeout=120):
-        yield
 
 
 def _png(path: Path, seed: int, hw: tuple[int, int] = (6, 8)) -> Path:

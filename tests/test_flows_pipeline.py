@@ -10,7 +10,6 @@ from pathlib import Path
 
 import pytest
 from prefect.artifacts import Artifact
-from prefect.testing.utilities import prefect_test_harness
 
 from flows.artifacts import IMAGES_KEY, METRICS_KEY, STAGES_KEY, metrics_table
 from flows.dvc_stages import StageFailedError, stage_order
@@ -61,12 +60,6 @@ stages:
 """
 
 EXPECTED = ["prepare", "predict@r1", "predict@r2", "evaluate"]
-
-
-@pytest.fixture(scope="session")
-def prefect_server():
-    with prefect_test_harness(server_startup_timeout=120):
-        yield
 
 
 def _dvc_project(root: Path, dvc_yaml: str) -> Path:

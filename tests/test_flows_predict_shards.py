@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from prefect.testing.utilities import prefect_test_harness
 
 from flows.predict_shards import ADDRESS_ENV, predict_shards_flow, shard, task_runner
 from ucfnet.checkpoints import save_checkpoint
@@ -17,12 +16,6 @@ from ucfnet.inference import read_prediction, read_prediction_table
 from ucfnet.models import UCFNet
 
 MAX_DISP = 32
-
-
-@pytest.fixture(scope="session")
-def prefect_server():
-    with prefect_test_harness(server_startup_timeout=120):
-        yield
 
 
 def _pairs_folder(root: Path, n: int, hw: tuple[int, int] = (32, 64)) -> Path:

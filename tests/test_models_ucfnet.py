@@ -79,7 +79,7 @@ def test_training_mode_returns_every_stage_and_trains_alpha_beta() -> None:
 
 def test_without_refinement() -> None:
     model = UCFNet(**SMALL, refinement=False).train()
-    out = model(torch.rand(1, 3, 32, 64), torch.rand(1, 3, 32, 64))
+    out = model(torch.rand(1, 3, 32, 64, dtype=torch.float64), torch.rand(1, 3, 32, 64, dtype=torch.float64))
     assert set(out["stages"]) == {"stage3", "stage2", "stage1"}
     assert out["disparity"] is out["disparity_unrefined"]
     assert list(model.refinement_parameters()) == []

@@ -15,9 +15,11 @@ def scale(channels: int, width: float, minimum: int = 1) -> int:
     return max(minimum, round(channels * width))
 
 
-# Elements per chunk of the inference Mish: small enough that the chunk and its temporaries
-# stay in the CPU's L2 cache, large enough to amortise the per-operation overhead.
-MISH_CHUNK = 1 << 16
+# Elements per chunk of the inference Mish: the chunk and its temporaries stay in the L2 cache,
+# and at ATen's parallel grain size (32768) each elementwise op runs on the calling thread: no
+# thread-pool barrier per chunk, which on a CPU shared with other processes can stall for a
+# scheduler time slice each time.
+MISH_CHUNK = 1 << 15
 
 
 def _flat_view(x: torch.Tensor) -> torch.Tensor | None:

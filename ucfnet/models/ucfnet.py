@@ -147,7 +147,7 @@ class UCFNet(nn.Module):
         pad_top, pad_right = -height % PAD_MULTIPLE, -width % PAD_MULTIPLE
         # Both views in one batch through the shared extractor; zero padding after normalisation
         # (the mean colour) on top and right, cropped away at the end.
-        images = (torch.cat((left, right), dim=0) - self.mean) / self.std
+        images = (torch.cat((left, right), dim=0).to(self.mean.dtype) - self.mean) / self.std
         # channels-last: oneDNN's 2D convolutions run faster on it (the features stay in it).
         images = F.pad(images, (0, pad_right, pad_top, 0)).contiguous(memory_format=torch.channels_last)
         pyramid = self.features(images)
