@@ -33,6 +33,7 @@ from ucfnet.devices import resolve_device
 from ucfnet.errors import CheckpointError, ConfigError, DatasetError, InputFileError
 from ucfnet.figures import Panel, example_grid, rounds_figure, sparsification_figure
 from ucfnet.inference import Prediction, predict_pair, read_prediction, read_prediction_table
+from ucfnet.jsonio import json_safe, write_json
 from ucfnet.labels import read_label_table
 from ucfnet.metrics import ErrorCounts, error_counts, headline_metric, valid_ground_truth
 from ucfnet.report import (
@@ -115,7 +116,7 @@ class EvaluationResult:
 
     def to_dict(self) -> dict[str, Any]:
         """Everything the ``ucfnet evaluate --json`` file holds (NaN becomes null)."""
-        return _json_safe({
+        return json_safe({
             **self.summary(),
             "headline_metric": self.headline_metric,
             "headline": self.headline,
@@ -131,19 +132,6 @@ class EvaluationResult:
         path = Path(path)
         atomic_write_text(path, json.dumps(self.to_dict(), indent=2) + "\n")
         return path
-
-
-def _json_safe(value: Any) -> Any:
-    """Replace NaN/inf by None (strict JSON) and NumPy scalars by Python numbers."""
-    if isinstance(value, Mapping):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 def format_metrics_table(results: EvaluationResult | Sequence[EvaluationResult]) -> str:
@@ -519,10 +507,6 @@ def _write_csv(path: Path, columns: Sequence[str], rows: Sequence[Sequence[Any]]
     atomic_write_text(path, buffer.getvalue())
 
 
-def _write_json(path: Path, payload: Any) -> None:
-    atomic_write_text(path, json.dumps(_json_safe(payload), indent=2) + "\n")
-
-
 def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) -> dict[str, Any]:
     """Evaluate every model on every target and write the evaluate stage's outputs.
 
@@ -591,8 +575,8 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
 
     out_dir = Path(out_dir)
     with atomic_directory(out_dir) as tmp:
-        _write_json(tmp / "metrics.json", metrics)
-        _write_json(tmp / "sparsification.json", aucs)
+        write_json(tmp / "metrics.json", metrics)
+        write_json(tmp / "sparsification.json", aucs)
         _write_csv(
             tmp / "per_pair.csv",
             ["target", "model", "pair_id", "left", "n_pixels", *METRIC_KEYS],

@@ -30,6 +30,7 @@ from ucfnet.data.pairs import StereoPair
 from ucfnet.errors import ConfigError, InputFileError
 from ucfnet.inference import Prediction, file_stem, read_prediction, read_prediction_table
 from ucfnet.metrics import disparity_metrics, valid_ground_truth
+from ucfnet.tables import read_table
 
 PathLike = str | os.PathLike[str]
 
@@ -217,21 +218,7 @@ def read_label_table(path: PathLike) -> pd.DataFrame:
     path = Path(path)
     if path.is_dir():
         path = path / LABELS_TABLE
-    if not path.is_file():
-        raise InputFileError(f"{path}: file not found (expected a pseudo-label table written by write_round_labels)")
-    try:
-        table = pq.read_table(path)
-    except (pa.ArrowException, OSError) as error:
-        raise InputFileError(f"{path}: unreadable Parquet ({error}); expected a pseudo-label table") from error
-    problems = []
-    for field in LABEL_SCHEMA:
-        if field.name not in table.schema.names:
-            problems.append(f"missing column {field.name!r}")
-        elif not table.schema.field(field.name).type.equals(field.type):
-            problems.append(f"column {field.name!r} is {table.schema.field(field.name).type}, expected {field.type}")
-    if problems:
-        raise InputFileError(f"{path}: not a pseudo-label table ({'; '.join(problems)})")
-    return table.select(LABEL_SCHEMA.names).to_pandas()
+    return read_table(path, LABEL_SCHEMA, "pseudo-label").to_pandas()
 
 
 def usable_label_paths(labels_parquet: PathLike) -> dict[str, Path]:

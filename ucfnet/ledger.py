@@ -11,14 +11,12 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
-import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ucfnet.atomic import atomic_path, atomic_write_text
+from ucfnet.atomic import atomic_path
 from ucfnet.data.formats import read_disparity
 from ucfnet.data.pairs import StereoPair
 from ucfnet.errors import InputFileError
@@ -69,24 +67,6 @@ def prediction_metrics(predictions_dir: PathLike, pairs: Sequence[StereoPair]) -
         pooled[pair.dataset] = pooled.get(pair.dataset, ErrorCounts()).add(counts)
         n_pairs[pair.dataset] = n_pairs.get(pair.dataset, 0) + 1
     return {name: {**counts.as_metrics(), "n_pairs": n_pairs[name]} for name, counts in pooled.items()}
-
-
-def write_json(path: PathLike, payload: dict[str, Any]) -> Path:
-    """Small, sorted, DVC-diffable JSON (NaN written as null), atomically."""
-    atomic_write_text(path, json.dumps(_json_safe(payload), indent=2, sort_keys=True) + "\n")
-    return Path(path)
-
-
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(key): _json_safe(item) for key, item in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(item) for item in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    return value
 
 
 @dataclass(frozen=True)

@@ -15,8 +15,8 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ucfnet.atomic import atomic_path
 from ucfnet.data.pairs import StereoPair
+from ucfnet.tables import read_table, write_table
 from ucfnet.errors import InputFileError
 
 MANIFEST_SCHEMA = pa.schema([
@@ -67,31 +67,6 @@ def _absolute(text: str | None, base: Path) -> Path | None:
     return path if path.is_absolute() else Path(os.path.normpath(base / path))
 
 
-def _write_table(table: pa.Table, path: Path) -> None:
-    with atomic_path(path, suffix=".parquet") as tmp:
-        pq.write_table(table, tmp)
-
-
-def _read_table(path: Path, schema: pa.Schema, what: str) -> pa.Table:
-    if not path.is_file():
-        raise InputFileError(f"{path}: file not found (expected a {what} Parquet table)")
-    try:
-        table = pq.read_table(path)
-    except (pa.ArrowException, OSError) as error:
-        raise InputFileError(f"{path}: unreadable Parquet ({error}); expected a {what} table") from error
-    problems = []
-    for field in schema:
-        if field.name not in table.schema.names:
-            problems.append(f"missing column {field.name!r}")
-        elif not table.schema.field(field.name).type.equals(field.type):
-            problems.append(
-                f"column {field.name!r} is {table.schema.field(field.name).type}, expected {field.type}"
-            )
-    if problems:
-        raise InputFileError(f"{path}: not a {what} table ({'; '.join(problems)})")
-    return table.select(schema.names)
-
-
 def write_manifest(pairs: Sequence[StereoPair], path: str | os.PathLike[str]) -> Path:
     """Write ``pairs`` as a Parquet manifest at ``path`` (atomically); returns the path."""
     path = Path(path)
@@ -106,14 +81,14 @@ def write_manifest(pairs: Sequence[StereoPair], path: str | os.PathLike[str]) ->
         "height": [p.height for p in pairs], "width": [p.width for p in pairs],
         "has_gt": [p.has_gt for p in pairs],
     }
-    _write_table(pa.Table.from_pydict(columns, schema=MANIFEST_SCHEMA), path)
+    write_table(pa.Table.from_pydict(columns, schema=MANIFEST_SCHEMA), path)
     return path
 
 
 def read_manifest(path: str | os.PathLike[str]) -> list[StereoPair]:
     """Read a manifest written by :func:`write_manifest`; a wrong schema is a clear error."""
     path = Path(path)
-    rows = _read_table(path, MANIFEST_SCHEMA, "ucfnet manifest").to_pylist()
+    rows = read_table(path, MANIFEST_SCHEMA, "ucfnet manifest").to_pylist()
     base = path.parent
     pairs = []
     for row in rows:
@@ -137,11 +112,11 @@ def write_rejected(rejected: Iterable[RejectedFile], path: str | os.PathLike[str
         "time": [r.time for r in rejected],
     }
     path = Path(path)
-    _write_table(pa.Table.from_pydict(columns, schema=REJECTED_SCHEMA), path)
+    write_table(pa.Table.from_pydict(columns, schema=REJECTED_SCHEMA), path)
     return path
 
 
 def read_rejected(path: str | os.PathLike[str]) -> list[RejectedFile]:
     """Read a rejected-files table written by :func:`write_rejected`."""
-    rows = _read_table(Path(path), REJECTED_SCHEMA, "rejected-files").to_pylist()
+    rows = read_table(Path(path), REJECTED_SCHEMA, "rejected-files").to_pylist()
     return [RejectedFile(path=Path(r["path"]), reason=r["reason"], time=r["time"]) for r in rows]

@@ -50,9 +50,12 @@ def _combine(
     gwc_channels = left_gwc.shape[-1]
     _check_groups(gwc_channels, groups)
     batch, num, height, width, _ = right.shape
-    correlation = (left_gwc * right[..., :gwc_channels]).view(
-        batch, num, height, width, groups, gwc_channels // groups
-    ).mean(dim=-1)
+    # Group means as one matrix product with a block matrix of 1/(channels per group): the same
+    # sums, much faster than a reduction over a tiny innermost axis.
+    per_group = gwc_channels // groups
+    group_mean = torch.eye(groups, dtype=right.dtype, device=right.device).repeat_interleave(per_group, dim=0)
+    product = left_gwc * right[..., :gwc_channels]
+    correlation = (product.view(-1, gwc_channels) @ group_mean.div_(per_group)).view(batch, num, height, width, groups)
     left_concat = left_concat.expand(batch, num, height, width, left_concat.shape[-1])
     volume = torch.cat((left_concat, right[..., gwc_channels:], correlation, *extra), dim=-1)
     return volume.permute(0, 4, 1, 2, 3)

@@ -15,11 +15,10 @@ def scale(channels: int, width: float, minimum: int = 1) -> int:
     return max(minimum, round(channels * width))
 
 
-# Elements per chunk of the inference Mish: the chunk and its temporaries stay in the L2 cache,
-# and at ATen's parallel grain size (32768) each elementwise op runs on the calling thread: no
-# thread-pool barrier per chunk, which on a CPU shared with other processes can stall for a
-# scheduler time slice each time.
-MISH_CHUNK = 1 << 15
+# Elements per chunk of the inference Mish (1 MiB of float32): the chunk and its few temporaries
+# stay in cache, while the op count stays low — each op is a thread-pool round trip, which on a
+# CPU shared with other processes can stall for a scheduler time slice.
+MISH_CHUNK = 1 << 18
 
 
 def _flat_view(x: torch.Tensor) -> torch.Tensor | None:

@@ -16,7 +16,7 @@ RESNET34_CHANNELS = (64, 128, 256, 512)
 
 def scaled_channels(channels: int, width: float) -> int:
     """Channel count scaled by ``width``, at least 8 and a multiple of 8 (keeps group norms/GWC valid)."""
-    return max(8, int(round(channels * width / 8.0)) * 8)
+    return max(8, round(channels * width / 8.0) * 8)
 
 
 class BasicBlock(nn.Module):
