@@ -92,6 +92,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"input            1x3x{args.height}x{args.width}, max_disp={args.max_disp}, net width={args.net_width}")
     print(f"threads          {torch.get_num_threads()}")
     print(f"forward median   {statistics.median(times):.3f} s  (runs: {', '.join(f'{t:.3f}' for t in times)})")
+    print(f"forward fastest  {min(times):.3f} s  (the least disturbed run on a shared machine)")
     # CPU seconds (all threads) are less sensitive than wall time to other processes on the machine.
     print(f"CPU time median  {statistics.median(cpu_times):.3f} s  (all threads; wall x threads if uncontended)")
     print(f"load average     {' '.join(f'{v:.2f}' for v in os.getloadavg())} on {os.cpu_count()} CPUs")

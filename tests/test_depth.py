@@ -16,7 +16,7 @@ from ucfnet.depth import (
     eigen_metrics_over_images,
     garg_crop_mask,
 )
-from ucfnet.models.inputs import InvalidInputError
+from ucfnet.errors import InvalidInputError
 
 
 def test_disparity_to_depth_values_and_invalid() -> None:

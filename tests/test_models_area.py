@@ -8,12 +8,11 @@ import pytest
 import torch
 
 from ucfnet.checkpoints import load_checkpoint, save_checkpoint
-from ucfnet.errors import ConfigError, UCFNetError
+from ucfnet.errors import ConfigError, InvalidInputError, UCFNetError
 from ucfnet.losses.area import area_bce_loss, area_targets
 from ucfnet.models import AreaUncertaintyNet
 from ucfnet.models.fold_aspp import FoldASPP
 from ucfnet.models.gates import GateUnit
-from ucfnet.models.inputs import InvalidInputError
 
 HEIGHT, WIDTH = 70, 103
 

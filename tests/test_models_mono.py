@@ -8,10 +8,9 @@ import pytest
 import torch
 
 from ucfnet.checkpoints import load_checkpoint, save_checkpoint
-from ucfnet.errors import ConfigError
+from ucfnet.errors import ConfigError, InvalidInputError
 from ucfnet.losses.mono import silog_loss
 from ucfnet.models import MonoDepthNet
-from ucfnet.models.inputs import InvalidInputError
 
 
 @pytest.fixture(scope="module")

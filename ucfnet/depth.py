@@ -15,8 +15,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ucfnet.errors import InvalidInputError
 from ucfnet.metrics import _as_numpy
-from ucfnet.models.inputs import InvalidInputError, check_same_shape
+from ucfnet.models.inputs import check_same_shape
 
 #: the Garg et al. crop of KITTI, as fractions of (height, height, width, width)
 GARG_CROP = (0.40810811, 0.99189189, 0.03594771, 0.96405229)

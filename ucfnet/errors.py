@@ -19,3 +19,7 @@ class ConfigError(UCFNetError, ValueError):
 
 class CheckpointError(UCFNetError, ValueError):
     """A checkpoint file is missing, corrupt, or not a ucfnet checkpoint."""
+
+
+class InvalidInputError(UCFNetError, ValueError):
+    """A tensor or array argument has the wrong shape, dtype or range, or a numeric argument is out of range."""

@@ -9,7 +9,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from ucfnet.models.inputs import InvalidInputError, check_same_shape
+from ucfnet.errors import InvalidInputError
+from ucfnet.models.inputs import check_same_shape
 
 
 def area_targets(

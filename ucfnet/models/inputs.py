@@ -9,15 +9,11 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from ucfnet.errors import UCFNetError
+from ucfnet.errors import InvalidInputError
 
 #: ImageNet channel statistics, the normalisation the ResNet-34 encoders expect
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
-
-
-class InvalidInputError(UCFNetError, ValueError):
-    """A tensor or array argument has the wrong shape, or a numeric argument is out of range."""
 
 
 def check_image_batch(image: torch.Tensor, name: str) -> None:
