@@ -71,8 +71,8 @@ def main(argv: list[str] | None = None) -> None:
     refinement = sum(p.numel() for p in model.refinement_parameters())
     left = torch.rand(1, 3, args.height, args.width)
     right = torch.roll(left, shifts=-8, dims=-1)
-    calibrate_batch_norm(model, left, right)
     rss_before = _peak_rss_mib()
+    calibrate_batch_norm(model, left, right)
 
     times, cpu_times = [], []
     with torch.inference_mode():
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> None:
     # CPU seconds (all threads) are less sensitive than wall time to other processes on the machine.
     print(f"CPU time median  {statistics.median(cpu_times):.3f} s  (all threads; wall x threads if uncontended)")
     print(f"load average     {' '.join(f'{v:.2f}' for v in os.getloadavg())} on {os.cpu_count()} CPUs")
-    print(f"peak RSS         {_peak_rss_mib():.0f} MiB (before the first forward: {rss_before:.0f} MiB)")
+    print(f"peak RSS         {_peak_rss_mib():.0f} MiB (model built, before any forward: {rss_before:.0f} MiB)")
     print(f"parameters       {trunk + refinement:,} total, {trunk:,} without refinement, {refinement:,} refinement")
 
 

@@ -9,8 +9,8 @@ import shutil
 from ucfnet.atomic import atomic_path
 from ucfnet.checkpoints import file_checksum, load_checkpoint, save_checkpoint
 from ucfnet.config import params_hash
+from ucfnet.jsonio import write_json
 from ucfnet.labels import usable_label_paths
-from ucfnet.ledger import write_json
 from ucfnet.runtime import (
     METRICS,
     finish_training,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from ucfnet.checkpoints import file_checksum, load_checkpoint, save_checkpoint
 from ucfnet.config import params_hash
-from ucfnet.ledger import write_json
+from ucfnet.jsonio import write_json
 from ucfnet.models import AreaUncertaintyNet
 from ucfnet.runtime import (
     METRICS,

@@ -6,8 +6,8 @@ import argparse
 
 from ucfnet.checkpoints import file_checksum
 from ucfnet.config import params_hash
+from ucfnet.jsonio import write_json
 from ucfnet.labels import write_round_labels
-from ucfnet.ledger import write_json
 from ucfnet.runtime import METRICS, round_dir, run_stage, start_stage, target_pairs
 
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import shutil
 
 from ucfnet.atomic import atomic_path
-from ucfnet.ledger import RoundOutputs, build_ledger, ledger_summary, write_json, write_ledger
+from ucfnet.jsonio import write_json
+from ucfnet.ledger import RoundOutputs, build_ledger, ledger_summary, write_ledger
 from ucfnet.runtime import METRICS, RUNS, round_dir, run_stage, start_stage, target_pairs
 
 

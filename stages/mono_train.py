@@ -10,7 +10,7 @@ import logging
 
 from ucfnet.checkpoints import load_checkpoint, save_checkpoint
 from ucfnet.errors import DatasetError
-from ucfnet.ledger import write_json
+from ucfnet.jsonio import write_json
 from ucfnet.models import MonoDepthNet
 from ucfnet.mono_experiment import SUPERVISIONS, evaluate_mono, focal_baseline_metres, write_supervision_sets
 from ucfnet.runtime import METRICS, RUNS, dataset_pairs, loop_options, run_stage, start_stage

@@ -6,7 +6,8 @@ import argparse
 
 from ucfnet.checkpoints import load_checkpoint
 from ucfnet.inference import predict_pairs
-from ucfnet.ledger import prediction_metrics, write_json
+from ucfnet.jsonio import write_json
+from ucfnet.ledger import prediction_metrics
 from ucfnet.runtime import METRICS, round_dir, run_stage, start_stage, target_pairs
 
 
@@ -20,7 +21,8 @@ def main() -> None:
     checkpoint = load_checkpoint(round_params.input_model, ctx.device)
     out_dir = round_dir(args.round) / "predictions"
     predict_pairs(checkpoint, pairs, out_dir, ctx.device)
-    write_json(METRICS / "rounds" / args.round / "predict.json", prediction_metrics(out_dir, pairs))
+    max_disp = float(checkpoint.stereo.config["max_disp"])
+    write_json(METRICS / "rounds" / args.round / "predict.json", prediction_metrics(out_dir, pairs, max_disp))
 
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from ucfnet.checkpoints import save_checkpoint
 from ucfnet.config import params_hash
-from ucfnet.ledger import write_json
+from ucfnet.jsonio import write_json
 from ucfnet.models import UCFNet
 from ucfnet.runtime import (
     METRICS,

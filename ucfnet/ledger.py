@@ -47,9 +47,12 @@ LEDGER_SCHEMA = pa.schema([
 ])
 
 
-def prediction_metrics(predictions_dir: PathLike, pairs: Sequence[StereoPair]) -> dict[str, dict[str, float]]:
+def prediction_metrics(
+    predictions_dir: PathLike, pairs: Sequence[StereoPair], max_disp: float | None = None
+) -> dict[str, dict[str, float]]:
     """Pooled EPE / D1 / bad-k of a prediction store against ground truth, per dataset name.
 
+    Ground truth at or beyond ``max_disp`` (the network's range) is not scored, as in evaluate.
     Pairs without ground truth are skipped; a dataset with none is absent from the result.
     """
     predictions_dir = Path(predictions_dir)
@@ -63,7 +66,7 @@ def prediction_metrics(predictions_dir: PathLike, pairs: Sequence[StereoPair]) -
         if pair.pair_id not in npz_of:
             raise InputFileError(f"{predictions_dir}: no prediction for pair {pair.pair_id} ({pair.left})")
         prediction = read_prediction(predictions_dir / npz_of[pair.pair_id])
-        counts = error_counts(prediction.disparity, read_disparity(pair.disparity))
+        counts = error_counts(prediction.disparity, read_disparity(pair.disparity), max_disp)
         pooled[pair.dataset] = pooled.get(pair.dataset, ErrorCounts()).add(counts)
         n_pairs[pair.dataset] = n_pairs.get(pair.dataset, 0) + 1
     return {name: {**counts.as_metrics(), "n_pairs": n_pairs[name]} for name, counts in pooled.items()}
