@@ -266,3 +266,23 @@ def test_inference_mish_equals_mish() -> None:
         ours = mish_inference_(copy)
         torch.testing.assert_close(ours, expected, rtol=1e-6, atol=1e-6)
         assert ours.data_ptr() == copy.data_ptr() and ours.stride() == copy.stride()  # in place
+
+
+def test_no_grad_fast_path_matches_autograd_path() -> None:
+    """Without gradients the network takes the fast Mish; with them, F.mish. Same outputs up to
+    float rounding (batch norms calibrated first, as in a trained network: an uncalibrated one
+    amplifies rounding differences without bound)."""
+    torch.manual_seed(0)
+    model = UCFNet(**SMALL)
+    left, right = torch.rand(1, 3, 64, 96), torch.rand(1, 3, 64, 96)
+    for norm in model.modules():
+        if isinstance(norm, nn.modules.batchnorm._BatchNorm):
+            norm.momentum = None  # one batch → running statistics = its statistics
+    with torch.no_grad():
+        model.train()(left, right)
+    model.eval()
+    with torch.no_grad():
+        fast = model(left, right)
+    slow = model(left, right)
+    for key in ("disparity", "uncertainty"):
+        torch.testing.assert_close(fast[key], slow[key].detach(), rtol=0, atol=5e-3)

@@ -32,7 +32,7 @@ def _flat_view(x: torch.Tensor) -> torch.Tensor | None:
 
 
 def mish_inference_(x: torch.Tensor) -> torch.Tensor:
-    """In-place Mish for CPU inference, 3–4× faster than ``F.mish`` (whose ``log1p`` is slow).
+    """In-place Mish for CPU inference, about 3× faster than ``F.mish`` (whose ``log1p`` is slow).
 
     Uses the identity tanh(softplus(x)) = n / (n + 2) with n = eˣ(eˣ + 2) — the same function, one
     ``exp`` instead of exp + log1p + tanh — evaluated chunk by chunk so the few elementwise passes
