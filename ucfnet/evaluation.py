@@ -48,9 +48,16 @@ from ucfnet.report import (
     pseudo_label_table,
     round_table,
     sparsification_table,
+    threshold_table,
     write_report,
 )
-from ucfnet.sparsification import SparsificationCurve, oracle_curve, sparsification_curve
+from ucfnet.sparsification import (
+    PAPER_SWEEPS,
+    SparsificationCurve,
+    oracle_curve,
+    sparsification_curve,
+    threshold_sweep,
+)
 
 METRIC_KEYS = ("epe", "d1_all", "bad1", "bad2", "bad3")
 
@@ -360,6 +367,21 @@ class _PixelPool:
                 )
         return out
 
+    def threshold_rows(self) -> list[list[Any]]:
+        """The paper's threshold grid (pixel σ 0.7…1.0, area 0.1…0.5) on the pooled pixels:
+        filter, threshold, label D1 / EPE, density and overlap (both over ground-truth pixels)."""
+        if not self.gt:
+            return []
+        gt, pred = np.concatenate(self.gt), np.concatenate(self.pred)
+        rows = []
+        for method, source in (("pixel", "u_pixel"), ("area", "u_area")):
+            if source not in self.uncertainty:
+                continue
+            sweep = threshold_sweep(pred, gt, np.concatenate(self.uncertainty[source]), PAPER_SWEEPS[method])
+            rows += [[method, row.threshold, row.label_d1_all, row.label_epe, 100 * row.density, 100 * row.overlap]
+                     for row in sweep.itertuples(index=False)]
+        return rows
+
 
 def _check_sgbm_fits(settings: SparsificationSettings, pair: StereoPair) -> None:
     # OpenCV refuses (with an opaque message) images not wider than its disparity range.
@@ -631,6 +653,9 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
         tables.append(round_table(iteration_rows, headlines))
         if any(aucs.values()):
             tables.append(sparsification_table(aucs))
+        sweep_rows = [[target, *row] for target, pool in pools.items() for row in pool.threshold_rows()]
+        if sweep_rows:
+            tables.append(threshold_table(sweep_rows, ranked_model))
         if mono is not None:
             tables.append(mono_table(mono))
         intro = (

@@ -204,6 +204,17 @@ def sparsification_table(aucs: Mapping[str, Mapping[str, float]]) -> Table:
     )
 
 
+def threshold_table(rows: Sequence[Sequence[Any]], model: str) -> Table:
+    """The paper's threshold ablation: label quality of each filter over its threshold grid."""
+    return Table(
+        f"Pseudo-label threshold grid ({model})",
+        ["Target", "Filter", "Threshold", "Label D1_all (%)", "Label EPE (px)", "Density (%)", "Overlap (%)"],
+        [list(row) for row in rows],
+        "Keep pixels with σ_pixel < t (pixel) or U_area < t (area); density and overlap are shares of the "
+        "pixels with ground truth (the same thing where ground truth is dense). Paper best: pixel 0.9, area 0.2.",
+    )
+
+
 def mono_table(metrics: Mapping[str, Any]) -> Table:
     """The monocular metrics (Eigen et al.); a flat dict gives one row, a nested dict one per key."""
     if all(isinstance(v, Mapping) for v in metrics.values()):

@@ -1,0 +1,70 @@
+"""The `ucfnet` console script: infer and evaluate end to end, and one-line errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from ucfnet.checkpoints import save_checkpoint
+from ucfnet.cli import main
+from ucfnet.data.formats import read_pfm, write_image, write_pfm
+from ucfnet.models import AreaUncertaintyNet, UCFNet
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.manual_seed(0)
+    stereo = UCFNet(max_disp=32, width=0.125)
+    area = AreaUncertaintyNet(width=0.125, disparity_scale=32.0)
+    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "model.pt", stereo=stereo, area=area)
+
+
+def _scene(folder: Path, shape: tuple[int, int] = (37, 70)) -> None:
+    rng = np.random.default_rng(0)
+    left = rng.random((*shape, 3), dtype=np.float32)
+    right = np.roll(left, -3, axis=1)
+    folder.mkdir(parents=True)
+    write_image(folder / "im0.png", left)
+    write_image(folder / "im1.png", right)
+    write_pfm(folder / "disp0GT.pfm", np.full(shape, 3.0, dtype=np.float32))
+
+
+def test_infer_writes_every_map_at_input_resolution(checkpoint: Path, tmp_path: Path, capsys) -> None:
+    _scene(tmp_path / "scene")
+    out = tmp_path / "out"
+    code = main(["infer", "--checkpoint", str(checkpoint), str(tmp_path / "scene" / "im0.png"),
+                 str(tmp_path / "scene" / "im1.png"), "--out", str(out), "--device", "cpu"])
+    assert code == 0
+    for name in ("disparity.pfm", "uncertainty_pixel.pfm", "uncertainty_area.pfm"):
+        assert read_pfm(out / name).shape == (37, 70), name
+    assert (out / "disparity.png").stat().st_size > 100
+    area = read_pfm(out / "uncertainty_area.pfm")
+    assert ((area > 0) & (area < 1)).all()
+    assert "disparity" in capsys.readouterr().out
+
+
+def test_evaluate_prints_a_table_and_writes_json(checkpoint: Path, tmp_path: Path, capsys) -> None:
+    _scene(tmp_path / "mb" / "scene")
+    report = tmp_path / "metrics.json"
+    code = main(["evaluate", "--checkpoint", str(checkpoint), "--dataset", f"middlebury:{tmp_path / 'mb'}",
+                 "--json", str(report), "--device", "cpu"])
+    assert code == 0
+    metrics = json.loads(report.read_text())
+    assert {"epe", "d1_all", "bad1", "bad2", "bad3", "n_pairs"} <= set(metrics)
+    assert metrics["n_pairs"] == 1
+    assert 0 <= metrics["bad2"] <= 100
+    assert "bad" in capsys.readouterr().out.lower()
+
+
+def test_user_errors_are_one_line_and_exit_2(checkpoint: Path, tmp_path: Path, capsys) -> None:
+    code = main(["infer", "--checkpoint", str(tmp_path / "missing.pt"), "a.png", "b.png", "--out", str(tmp_path)])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert "missing.pt" in err and len(err.splitlines()) == 1
+    code = main(["evaluate", "--checkpoint", str(checkpoint), "--dataset", "nonsense:/nowhere"])
+    assert code == 2
+    assert "nonsense" in capsys.readouterr().err
