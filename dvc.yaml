@@ -255,9 +255,13 @@ plots:
   - Training loss (pretrain):
       x: step
       y:
-        runs/pretrain/live/plots/metrics/train/loss.tsv: loss
+        runs/pretrain/live/plots/metrics/loss.tsv: loss
+  - Training loss (area net):
+      x: step
+      y:
+        runs/area_net/live/plots/metrics/loss.tsv: loss
   - Training loss (adaptation):
       x: step
       y:
-        runs/rounds/r1/live/plots/metrics/train/loss.tsv: loss
-        runs/rounds/r2/live/plots/metrics/train/loss.tsv: loss
+        runs/rounds/r1/live/plots/metrics/loss.tsv: loss
+        runs/rounds/r2/live/plots/metrics/loss.tsv: loss
