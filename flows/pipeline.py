@@ -20,8 +20,8 @@ from prefect.cache_policies import NO_CACHE
 from flows.artifacts import publish_pipeline_artifacts
 from flows.dvc_stages import SKIPPED_MARK, StageFailedError, run_dvc, stage_order
 
-DEFAULT_METRICS = ("metrics/rounds.json", "metrics/evaluate.json")
-DEFAULT_IMAGES = ("docs/report/*.png", "runs/evaluate/*.png")
+DEFAULT_METRICS = ("metrics/iterate.json", "metrics/evaluate.json", "metrics/mono.json")
+DEFAULT_IMAGES = ("docs/report/figures/*.png",)
 
 #: lines of a failed stage's output quoted in the error
 TAIL_LINES = 15
