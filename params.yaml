@@ -38,8 +38,8 @@ pretrain:
   crop: [128, 256]
   batch_size: 2
   lr: 0.001
-  relu_epochs: 4        # switch training: ReLU first (paper 20) …
-  mish_epochs: 3        # … then Mish (paper 15)
+  relu_epochs: 7        # switch training: ReLU first (paper 20) …
+  mish_epochs: 5        # … then Mish (paper 15)
   refine_epochs: 1      # refinement alone, trunk frozen (paper 20)
   refine_lr: 0.0001
   loss_weights: {stage3: 0.5, stage2: 0.7, stage1: 1.0, refined: 1.0}
@@ -64,24 +64,24 @@ rounds:
   r1:
     input_model: runs/area_net/model.pt
     filter: area          # area (U_area < t, paper best 0.2) or pixel (sqrt(U_pixel) < t, paper best 0.9)
-    threshold: 0.2
-    epochs: 3             # trunk, refinement frozen (paper 50, lr 1e-3)
-    lr: 0.001
+    threshold: 0.4        # paper 0.2; this small CPU-trained area net is over-cautious on the target (docs/results.md)
+    epochs: 6             # trunk, refinement frozen (paper 50 at lr 1e-3; 1e-3 hurt this short run)
+    lr: 0.0001
     refine_epochs: 1      # refinement alone (paper 50, lr 1e-4)
     refine_lr: 0.0001
-    area_epochs: 1        # area-level net on the target
+    area_epochs: 0        # re-training the area net on its own labels made round 2 worse here (docs/results.md)
     area_lr: 0.001
     crop: [128, 256]
     batch_size: 2
   r2:
     input_model: runs/rounds/r1/model.pt
     filter: area
-    threshold: 0.2
-    epochs: 3
-    lr: 0.001
+    threshold: 0.4
+    epochs: 6
+    lr: 0.0001
     refine_epochs: 1
     refine_lr: 0.0001
-    area_epochs: 1
+    area_epochs: 0
     area_lr: 0.001
     crop: [128, 256]
     batch_size: 2
@@ -94,8 +94,8 @@ mono:
   max_depth: 10.0      # metres; the synthetic target spans about 0.8–9.6 m
   crop: [128, 256]
   batch_size: 4
-  epochs: 4
-  lr: 0.0003
+  epochs: 25
+  lr: 0.0005
   silog_lambda: 0.85
   compare: true         # also train on ground truth and on dense predictions (the paper's comparison)
 
