@@ -38,12 +38,12 @@ with open(out, "w") as handle:
 DVC_YAML = f"""
 stages:
   evaluate:
-    cmd: {PY} step.py evaluate metrics/rounds.json
+    cmd: {PY} step.py evaluate metrics/iterate.json
     deps:
       - r1.txt
       - r2.txt
     metrics:
-      - metrics/rounds.json:
+      - metrics/iterate.json:
           cache: false
   prepare:
     cmd: {PY} step.py prepare a.txt
@@ -87,8 +87,8 @@ def test_stage_order_follows_the_dvc_graph(tmp_path: Path) -> None:
 
 def test_pipeline_runs_in_order_then_skips_everything(prefect_server, tmp_path: Path) -> None:
     root = _dvc_project(tmp_path / "proj", DVC_YAML)
-    (root / "docs" / "report").mkdir(parents=True)
-    (root / "docs" / "report" / "fig.png").write_bytes(b"\x89PNG\r\n\x1a\nfake")
+    (root / "docs" / "report" / "figures").mkdir(parents=True)
+    (root / "docs" / "report" / "figures" / "fig.png").write_bytes(b"\x89PNG\r\n\x1a\nfake")
     state = pipeline_flow(root=str(root), retries=0, return_state=True)
     first = state.result()
     assert [r["stage"] for r in first] == EXPECTED
@@ -99,7 +99,7 @@ def test_pipeline_runs_in_order_then_skips_everything(prefect_server, tmp_path: 
     assert stages is not None and stages.flow_run_id == state.state_details.flow_run_id
     assert "predict@r2" in str(stages.data)
     metrics = Artifact.get(METRICS_KEY)
-    assert metrics is not None and "1.2500" in metrics.data and "metrics/rounds.json" in metrics.data
+    assert metrics is not None and "1.2500" in metrics.data and "metrics/iterate.json" in metrics.data
     images = Artifact.get(IMAGES_KEY)
     assert images is not None and "data:image/png;base64," in images.data
 
