@@ -98,6 +98,27 @@ def test_second_repro_runs_nothing(project: Path, first_repro: subprocess.Comple
     assert ran_stages(again.stdout) == set()
 
 
+def test_prefect_pipeline_flow_reruns_nothing_and_reports(
+    project: Path, first_repro: subprocess.CompletedProcess[str], prefect_server: None,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The Prefect pipeline flow on the real stage graph honours DVC's cache and attaches artifacts."""
+    from prefect.artifacts import Artifact
+
+    from flows.artifacts import IMAGES_KEY, METRICS_KEY, STAGES_KEY
+    from flows.pipeline import pipeline_flow
+
+    monkeypatch.setenv("PATH", _env()["PATH"])
+    rows = pipeline_flow(root=str(project), retries=0)
+    assert {row["stage"] for row in rows} == ALL_STAGES
+    assert all(row["status"] == "cached" for row in rows), rows
+    metrics = Artifact.get(METRICS_KEY)
+    assert metrics is not None and "metrics/evaluate.json" in metrics.data
+    assert Artifact.get(STAGES_KEY) is not None
+    images = Artifact.get(IMAGES_KEY)
+    assert images is not None and "data:image/png;base64," in images.data
+
+
 def test_threshold_change_reruns_round_two_onward(project: Path, first_repro: subprocess.CompletedProcess[str]) -> None:
     params = yaml.safe_load((project / "params.yaml").read_text())
     params["rounds"]["r2"]["threshold"] = 0.35
@@ -130,23 +151,3 @@ def test_bad_params_fail_before_work(project: Path, first_repro: subprocess.Comp
     assert "multiple of 32" in result.stdout + result.stderr
     assert (project / "runs" / "pretrain" / "model.pt").exists() or before
 
-
-def test_prefect_pipeline_flow_reruns_nothing_and_reports(
-    project: Path, first_repro: subprocess.CompletedProcess[str], prefect_server: None,
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    """The Prefect pipeline flow on the real stage graph honours DVC's cache and attaches artifacts."""
-    from prefect.artifacts import Artifact
-
-    from flows.artifacts import IMAGES_KEY, METRICS_KEY, STAGES_KEY
-    from flows.pipeline import pipeline_flow
-
-    monkeypatch.setenv("PATH", _env()["PATH"])
-    rows = pipeline_flow(root=str(project), retries=0)
-    assert {row["stage"] for row in rows} == ALL_STAGES
-    assert all(row["status"] == "cached" for row in rows), rows
-    metrics = Artifact.get(METRICS_KEY)
-    assert metrics is not None and "metrics/evaluate.json" in metrics.data
-    assert Artifact.get(STAGES_KEY) is not None
-    images = Artifact.get(IMAGES_KEY)
-    assert images is not None and "data:image/png;base64," in images.data
