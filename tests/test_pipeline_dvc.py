@@ -127,7 +127,7 @@ def test_threshold_change_reruns_round_two_onward(project: Path, first_repro: su
     assert "rounds.r2.threshold" in diff and "0.35" in diff
     result = run(["dvc", "repro"], project)
     assert ran_stages(result.stdout) == {"filter@r2", "adapt@r2", "iterate", "mono_train", "evaluate"}
-    run(["git", "checkout", "--", "params.yaml"], project)
+    run(["git", "checkout", "--", "params.yaml", "dvc.lock"], project)
     run(["dvc", "checkout", "-q"], project, check=False)
 
 
@@ -149,5 +149,6 @@ def test_bad_params_fail_before_work(project: Path, first_repro: subprocess.Comp
     assert result.returncode != 0
     assert "model.max_disp" in result.stdout + result.stderr
     assert "multiple of 32" in result.stdout + result.stderr
-    assert (project / "runs" / "pretrain" / "model.pt").exists() or before
+    # persist: true outs and atomic writes: the failed stage left the earlier model in place
+    assert (project / "runs" / "pretrain" / "model.pt").stat().st_mtime_ns == before
 
