@@ -61,10 +61,15 @@ def test_evaluate_prints_a_table_and_writes_json(checkpoint: Path, tmp_path: Pat
 
 
 def test_user_errors_are_one_line_and_exit_2(checkpoint: Path, tmp_path: Path, capsys) -> None:
-    code = main(["infer", "--checkpoint", str(tmp_path / "missing.pt"), "a.png", "b.png", "--out", str(tmp_path)])
+    _scene(tmp_path / "scene")
+    left, right = str(tmp_path / "scene" / "im0.png"), str(tmp_path / "scene" / "im1.png")
+    code = main(["infer", "--checkpoint", str(tmp_path / "missing.pt"), left, right, "--out", str(tmp_path / "o")])
     assert code == 2
     err = capsys.readouterr().err.strip()
     assert "missing.pt" in err and len(err.splitlines()) == 1
+    code = main(["infer", "--checkpoint", str(checkpoint), str(tmp_path / "nope.png"), right, "--out", str(tmp_path)])
+    assert code == 2
+    assert "nope.png" in capsys.readouterr().err
     code = main(["evaluate", "--checkpoint", str(checkpoint), "--dataset", "nonsense:/nowhere"])
     assert code == 2
     assert "nonsense" in capsys.readouterr().err
