@@ -40,6 +40,7 @@ def main() -> None:
         # Every label of the round was empty (the paper's tunnel case, for all images): nothing to
         # learn from, so the round passes its input model on unchanged rather than failing.
         log.warning("round %s: no pair has a usable pseudo-label; the model is passed on unchanged", args.round)
+        (out_dir / "live").mkdir(parents=True, exist_ok=True)  # a declared (empty) output: no curve
         with atomic_path(out_dir / "model.pt") as tmp:
             shutil.copyfile(round_params.input_model, tmp)
         write_json(METRICS / "rounds" / args.round / "adapt.json", {"steps": 0, "labelled_pairs": 0})
