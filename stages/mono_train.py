@@ -44,6 +44,11 @@ def main() -> None:
     for supervision in supervisions:
         label_paths = None if supervision == "ground_truth" else labels[supervision]
         used = train_pairs if label_paths is None else [p for p in train_pairs if p.pair_id in label_paths]
+        if not used:
+            # Every label was empty (the paper's tunnel case for all images): nothing to learn from.
+            log.warning("mono (%s): no training pair has a label; skipped", supervision)
+            results[supervision] = {"train_pairs": 0, "steps": 0}
+            continue
         mono = MonoDepthNet(width=mono_params.width, max_depth=mono_params.max_depth)
         items = DepthTargets(
             stereo_dataset(used, mono_params.crop, True, params.common.seed, label_paths), focal_baseline
