@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import logging
 import shutil
 
@@ -15,6 +14,7 @@ from ucfnet.runtime import (
     METRICS,
     finish_training,
     loop_options,
+    parse_round,
     resume_path,
     round_dir,
     run_stage,
@@ -28,22 +28,20 @@ log = logging.getLogger("ucfnet.stages.adapt")
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--round", required=True, help="round name from params.yaml (r1, r2, …)")
-    args = parser.parse_args()
-    ctx = start_stage(f"adapt@{args.round}")
-    params, round_params = ctx.params, ctx.params.rounds[args.round]
-    labels = usable_label_paths(round_dir(args.round) / "labels")
+    round_name = parse_round(__doc__)
+    ctx = start_stage(f"adapt@{round_name}")
+    params, round_params = ctx.params, ctx.params.rounds[round_name]
+    labels = usable_label_paths(round_dir(round_name) / "labels")
     pairs = [pair for pair in target_pairs(params) if pair.pair_id in labels]
-    out_dir = round_dir(args.round)
+    out_dir = round_dir(round_name)
     if not pairs:
         # Every label of the round was empty (the paper's tunnel case, for all images): nothing to
         # learn from, so the round passes its input model on unchanged rather than failing.
-        log.warning("round %s: no pair has a usable pseudo-label; the model is passed on unchanged", args.round)
+        log.warning("round %s: no pair has a usable pseudo-label; the model is passed on unchanged", round_name)
         (out_dir / "live").mkdir(parents=True, exist_ok=True)  # a declared (empty) output: no curve
         with atomic_path(out_dir / "model.pt") as tmp:
             shutil.copyfile(round_params.input_model, tmp)
-        write_json(METRICS / "rounds" / args.round / "adapt.json", {"steps": 0, "labelled_pairs": 0})
+        write_json(METRICS / "rounds" / round_name / "adapt.json", {"steps": 0, "labelled_pairs": 0})
         return
     checkpoint = load_checkpoint(round_params.input_model)
     stereo, area = checkpoint.stereo, checkpoint.area
@@ -66,8 +64,8 @@ def main() -> None:
         loop_options(params, batch), checkpoint=resume, live_dir=out_dir / "live",
     )
     save_checkpoint(out_dir / "model.pt", stereo=stereo.cpu(), area=None if area is None else area.cpu(),
-                    meta={"stage": f"adapt@{args.round}", "steps": result.global_step})
-    write_json(METRICS / "rounds" / args.round / "adapt.json", {
+                    meta={"stage": f"adapt@{round_name}", "steps": result.global_step})
+    write_json(METRICS / "rounds" / round_name / "adapt.json", {
         "steps": result.global_step, "final_loss": result.final_loss, "labelled_pairs": len(pairs),
     })
     finish_training(resume)

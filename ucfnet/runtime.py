@@ -6,6 +6,7 @@ clear line on stderr and a non-zero exit, instead of a traceback.
 
 from __future__ import annotations
 
+import argparse
 import logging
 import sys
 from collections.abc import Callable
@@ -76,6 +77,13 @@ def target_pairs(params: Params, data_root: Path = DATA_ROOT) -> list[StereoPair
         for pair in dataset_pairs(spec, data_root):
             pairs.setdefault(pair.pair_id, pair)
     return list(pairs.values())
+
+
+def parse_round(description: str | None) -> str:
+    """The ``--round rK`` argument of the per-round stages (predict, filter, adapt)."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--round", required=True, help="round name from params.yaml (r1, r2, …)")
+    return parser.parse_args().round
 
 
 def round_dir(round_name: str) -> Path:
