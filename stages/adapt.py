@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import logging
-import shutil
 
-from ucfnet.atomic import atomic_path
+from ucfnet.atomic import atomic_copy
 from ucfnet.checkpoints import file_checksum, load_checkpoint, save_checkpoint
 from ucfnet.config import params_hash
 from ucfnet.jsonio import write_json
@@ -39,8 +38,7 @@ def main() -> None:
         # learn from, so the round passes its input model on unchanged rather than failing.
         log.warning("round %s: no pair has a usable pseudo-label; the model is passed on unchanged", round_name)
         (out_dir / "live").mkdir(parents=True, exist_ok=True)  # a declared (empty) output: no curve
-        with atomic_path(out_dir / "model.pt") as tmp:
-            shutil.copyfile(round_params.input_model, tmp)
+        atomic_copy(round_params.input_model, out_dir / "model.pt")
         write_json(METRICS / "rounds" / round_name / "adapt.json", {"steps": 0, "labelled_pairs": 0})
         return
     checkpoint = load_checkpoint(round_params.input_model)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-from ucfnet.atomic import atomic_directory, atomic_path
+from ucfnet.atomic import atomic_copy, atomic_directory
 from ucfnet.data.specs import spec_name
 from ucfnet.evaluation import EvaluationInputs, RoundInputs, SparsificationSettings, run_evaluation
 from ucfnet.runtime import DATA_ROOT, METRICS, RUNS, round_dir, run_stage, start_stage
@@ -41,8 +41,7 @@ def main() -> None:
     out_dir = RUNS / "evaluate"
     run_evaluation(inputs, out_dir)
     # The small, diffable and committable parts go where DVC and Git readers look for them.
-    with atomic_path(METRICS / "evaluate.json") as tmp:
-        shutil.copyfile(out_dir / "metrics.json", tmp)
+    atomic_copy(out_dir / "metrics.json", METRICS / "evaluate.json")
     _copy_tree(out_dir / "plots", PLOTS_DIR)
     _copy_tree(out_dir / "report", REPORT_DIR)
 

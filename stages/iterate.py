@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import shutil
-
-from ucfnet.atomic import atomic_path
+from ucfnet.atomic import atomic_copy
 from ucfnet.jsonio import write_json
 from ucfnet.ledger import RoundOutputs, build_ledger, ledger_summary, write_ledger
 from ucfnet.runtime import METRICS, RUNS, round_dir, run_stage, start_stage, target_pairs
@@ -21,8 +19,7 @@ def main() -> None:
     out_dir = RUNS / "iterate"
     write_ledger(ledger, out_dir / "ledger.parquet")
     final = params.final_round
-    with atomic_path(out_dir / "model.pt") as tmp:
-        shutil.copyfile(round_dir(final) / "model.pt", tmp)
+    atomic_copy(round_dir(final) / "model.pt", out_dir / "model.pt")
     write_json(METRICS / "iterate.json", {"final_round": final, "rounds": ledger_summary(ledger)})
 
 
