@@ -15,8 +15,9 @@ from ucfnet.errors import UCFNetError
 from ucfnet.losses.stereo import stereo_loss
 from ucfnet.models import StereoNetworkError, UCFNet
 from ucfnet.models.cascade import CascadeStage, uniform_hypotheses
+from ucfnet.models.conv3d import UpConv3d, conv3d
 from ucfnet.models.cost_volume import dense_combined_volume, sampled_combined_volume, warp_right
-from ucfnet.models.layers import Activation, UpConv3d, conv_bn, conv_bn_3d, deconv_bn_3d
+from ucfnet.models.layers import Activation, conv_bn, conv_bn_3d, deconv_bn_3d
 
 SMALL = {"max_disp": 64, "width": 0.125}
 
@@ -227,6 +228,21 @@ def test_fast_kernels_are_exact() -> None:
         norm.running_var.uniform_(0.5, 2.0)
         block.eval()
         torch.testing.assert_close(block(inputs), norm(block.conv(inputs)))
+
+
+@pytest.mark.parametrize("width, stride", [(8, 1), (9, 1), (8, 2), (11, 2), (2, 1)])
+def test_batch_one_volumes_convolve_exactly_in_width_halves(width: int, stride: int) -> None:
+    """A small batch-1 volume that needs a gradient is convolved as two width halves (so the
+    backward runs on oneDNN): values and gradients equal ``F.conv3d``'s, odd widths included."""
+    torch.manual_seed(0)
+    x = torch.randn(1, 5, 4, 6, width).contiguous(memory_format=torch.channels_last_3d).requires_grad_()
+    weight = torch.randn(7, 5, 3, 3, 3, requires_grad=True)
+    ours = conv3d(x, weight, None, (stride,) * 3, (1, 1, 1))
+    reference = F.conv3d(x, weight, None, stride, 1)
+    torch.testing.assert_close(ours, reference)
+    grad = torch.randn_like(ours)
+    torch.testing.assert_close(torch.autograd.grad((ours * grad).sum(), (x, weight)),
+                               torch.autograd.grad((reference * grad).sum(), (x, weight)))
 
 
 def test_overfits_one_synthetic_pair() -> None:

@@ -6,7 +6,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ucfnet.models.layers import Activation, Conv3d, conv_bn_3d, conv_bn_act_3d, deconv_bn_3d
+from ucfnet.models.conv3d import Conv3d
+from ucfnet.models.layers import Activation, conv_bn_3d, conv_bn_act_3d, deconv_bn_3d
 
 
 class VolumeRegularizer(nn.Module):

@@ -7,6 +7,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ucfnet.models.conv3d import Conv3d, UpConv3d
+
 ACTIVATIONS = ("relu", "mish")
 
 
@@ -108,73 +110,6 @@ def conv_bn(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 
 def conv_bn_act(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1) -> nn.Sequential:
     """2D convolution, batch norm and the switchable activation."""
     return nn.Sequential(conv_bn(in_channels, out_channels, kernel, stride), Activation())
-
-
-def _onednn_ready(x: torch.Tensor) -> bool:
-    return x.device.type == "cpu" and x.dtype == torch.float32 and torch.backends.mkldnn.is_available()
-
-
-class Conv3d(nn.Conv3d):
-    """``nn.Conv3d`` that always takes the oneDNN kernel on CPU.
-
-    PyTorch's backend heuristic sends batch-1 volumes with N·C·D·H ≤ 20480 (the 1/16 and 1/32
-    volumes, every hourglass bottleneck) to its unvectorised ``slow_conv3d``, several times
-    slower; the convolution computed is the same, only the kernel differs.
-    """
-
-    def _conv_forward(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
-        if self.padding_mode == "zeros" and _onednn_ready(x):
-            return torch.mkldnn_convolution(x, weight, bias, self.padding, self.stride, self.dilation, self.groups)
-        return super()._conv_forward(x, weight, bias)
-
-
-def _parity_taps(weight: torch.Tensor, dim: int, parity: int) -> torch.Tensor:
-    """Kernel taps of a stride-2, kernel-3, padding-1 transposed convolution that reach output
-    parity ``parity`` along ``dim``, ordered by input offset: even outputs 2m read input m through
-    tap 1; odd outputs 2m+1 read input m through tap 2 and input m+1 through tap 0."""
-    if parity == 0:
-        return weight.narrow(dim, 1, 1)
-    return weight.flip(dim)[(slice(None),) * dim + (slice(None, None, 2),)]
-
-
-class UpConv3d(nn.ConvTranspose3d):
-    """``ConvTranspose3d(k=3, stride=2, padding=1, output_padding=1)``, same parameters, computed on
-    CPU as eight stride-1 oneDNN convolutions, one per output parity (sub-pixel decomposition).
-
-    Exactly the 27 taps of the transposed convolution (no zero-inserted input); PyTorch has no
-    fast CPU kernel for 3D transposed convolutions.
-    """
-
-    def __init__(self, in_channels: int, out_channels: int) -> None:
-        super().__init__(in_channels, out_channels, 3, stride=2, padding=1, output_padding=1, bias=False)
-
-    def forward(self, x: torch.Tensor, output_size: list[int] | None = None) -> torch.Tensor:
-        if output_size is not None:
-            return super().forward(x, output_size)
-        return self._conv_forward(x, self.weight, self.bias)
-
-    def _conv_forward(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
-        """The transposed convolution with explicit weights (lets ``ConvNorm`` fold a batch norm in)."""
-        if not _onednn_ready(x):
-            return F.conv_transpose3d(x, weight, bias, self.stride, self.padding, self.output_padding)
-        batch, _, depth, height, width = x.shape
-        padded = F.pad(x, (0, 1, 0, 1, 0, 1))
-        # The output is written through its physical channels-last layout (B, D, 2, H, 2, W, 2, C):
-        # each parity is then a plain block copy; assigning to out[:, :, pd::2, ph::2, pw::2]
-        # directly is tens of times slower.
-        out = x.new_empty(batch, depth, 2, height, 2, width, 2, self.out_channels)
-        regular = weight.transpose(0, 1)  # (C_out, C_in, k, k, k): a regular convolution's layout
-        for pd in (0, 1):
-            taps_d = _parity_taps(regular, 2, pd)
-            for ph in (0, 1):
-                taps_dh = _parity_taps(taps_d, 3, ph)
-                for pw in (0, 1):
-                    kernel = _parity_taps(taps_dh, 4, pw).contiguous()
-                    kd, kh, kw = kernel.shape[2:]
-                    source = padded[:, :, : depth + kd - 1, : height + kh - 1, : width + kw - 1]
-                    part = torch.mkldnn_convolution(source, kernel, bias, (0, 0, 0), (1, 1, 1), (1, 1, 1), 1)
-                    out[:, :, pd, :, ph, :, pw] = part.permute(0, 2, 3, 4, 1)
-        return out.view(batch, 2 * depth, 2 * height, 2 * width, self.out_channels).permute(0, 4, 1, 2, 3)
 
 
 def conv_bn_3d(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1) -> ConvNorm:
