@@ -25,6 +25,8 @@ import time
 
 import torch
 
+from ucfnet.allocator import keep_freed_memory
+
 
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
@@ -85,7 +87,7 @@ def _child(args: argparse.Namespace, which: str) -> dict[str, float]:
         "--height", str(getattr(args, f"{prefix}height")), "--width-px", str(getattr(args, f"{prefix}width_px")),
         "--batch", str(args.batch), "--repeats", str(args.repeats), "--warmup", str(args.warmup),
         "--threads", str(args.threads), "--device", args.device,
-    ] + (["--amp"] if args.amp else [])
+    ] + (["--amp"] if args.amp else []) + (["--return-freed-memory"] if args.return_freed_memory else [])
     out = subprocess.run(command, check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 
@@ -107,9 +109,13 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--amp", action="store_true", help="bf16 autocast (CUDA only)")
     parser.add_argument("--only", choices=("paper", "small"), help="run one setting")
+    parser.add_argument("--return-freed-memory", action="store_true",
+                        help="leave glibc malloc as it is (no ucfnet.allocator settings)")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
+        if not args.return_freed_memory:
+            keep_freed_memory()
         torch.set_num_threads(args.threads)
         print(json.dumps(measure(args.max_disp, args.width, args.height, args.width_px, args.batch,
                                  args.repeats, args.warmup, args.device, args.amp)))

@@ -16,7 +16,7 @@ from ucfnet.losses.stereo import stereo_loss
 from ucfnet.models import StereoNetworkError, UCFNet
 from ucfnet.models.cascade import CascadeStage, uniform_hypotheses
 from ucfnet.models.conv3d import UpConv3d, conv3d
-from ucfnet.models.cost_volume import dense_combined_volume, sampled_combined_volume, warp_right
+from ucfnet.models.cost_volume import dense_combined_volume, sampled_combined_volume
 from ucfnet.models.layers import Activation, conv_bn, conv_bn_3d, deconv_bn_3d
 
 SMALL = {"max_disp": 64, "width": 0.125}
@@ -188,9 +188,37 @@ def test_sampled_volume_matches_dense_at_integer_hypotheses_and_interpolates() -
     torch.testing.assert_close(sampled[:, :2] * observed, dense[:, :2])
     torch.testing.assert_close(sampled[:, -1], hypotheses)
     # Half-pixel hypotheses: the average of the two neighbouring integer shifts (inside the image).
-    half = warp_right(rc, torch.full((1, 1, 4, 10), 1.5))
-    whole = warp_right(rc, torch.stack((torch.full((4, 10), 1.0), torch.full((4, 10), 2.0)))[None])
-    torch.testing.assert_close(half[:, 0, :, 2:], whole[:, :, :, 2:].mean(1))
+    half = sampled_combined_volume(lg, rg, lc, rc, torch.full((1, 1, 4, 10), 1.5), groups=2)
+    whole = sampled_combined_volume(lg, rg, lc, rc, torch.arange(1.0, 3.0).view(1, 2, 1, 1).expand(1, 2, 4, 10), 2)
+    torch.testing.assert_close(half[:, 2:4, 0, :, 2:], whole[:, 2:4, :, :, 2:].mean(2))
+
+
+def _reference_sampled_volume(lg, rg, lc, rc, hypotheses, groups: int) -> torch.Tensor:
+    """An independent construction for the gradient check: ``grid_sample`` along each row."""
+    batch, planes, height, width = hypotheses.shape
+    x = torch.arange(width, dtype=hypotheses.dtype)
+    y = torch.arange(height, dtype=hypotheses.dtype).view(1, 1, -1, 1).expand_as(hypotheses)
+    grid = torch.stack((2.0 * (x - hypotheses) / (width - 1) - 1.0, 2.0 * y / (height - 1) - 1.0), dim=-1)
+    right = torch.cat((rg, rc), dim=1)
+    warped = F.grid_sample(right, grid.view(batch, planes * height, width, 2), align_corners=True)
+    warped = warped.view(batch, -1, planes, height, width)
+    product = lg.unsqueeze(2) * warped[:, : lg.shape[1]]
+    correlation = product.view(batch, groups, -1, planes, height, width).mean(2)
+    return torch.cat((lc.unsqueeze(2).expand(-1, -1, planes, -1, -1), warped[:, lg.shape[1] :], correlation,
+                      hypotheses.unsqueeze(1)), dim=1)
+
+
+def test_sampled_volume_values_and_gradients_match_a_grid_sample_reference() -> None:
+    generator = torch.Generator().manual_seed(3)
+    inputs = [torch.randn(2, c, 4, 12, generator=generator, requires_grad=True) for c in (8, 8, 3, 3)]
+    # real-valued hypotheses, some reaching past the left border (x − d < −1 reads zeros)
+    hypotheses = (torch.rand(2, 5, 4, 12, generator=generator) * 9.0 + 0.05).requires_grad_()
+    ours = sampled_combined_volume(*inputs, hypotheses, groups=4)
+    reference = _reference_sampled_volume(*inputs, hypotheses, groups=4)
+    torch.testing.assert_close(ours, reference)
+    grad = torch.randn(ours.shape, generator=generator)
+    torch.testing.assert_close(torch.autograd.grad((ours * grad).sum(), [*inputs, hypotheses]),
+                               torch.autograd.grad((reference * grad).sum(), [*inputs, hypotheses]))
 
 
 def test_search_range_and_uniform_hypotheses() -> None:

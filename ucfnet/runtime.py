@@ -15,6 +15,7 @@ from pathlib import Path
 
 import torch
 
+from ucfnet.allocator import keep_freed_memory
 from ucfnet.config import Params, load_params, params_hash
 from ucfnet.data.manifest import read_manifest
 from ucfnet.data.pairs import StereoPair
@@ -42,9 +43,10 @@ class StageContext:
 
 
 def start_stage(name: str, params_path: str | Path = "params.yaml") -> StageContext:
-    """Validate params.yaml (before any work), then set threads, seeds and the device."""
+    """Validate params.yaml (before any work), then set the allocator, threads, seeds and the device."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     params = load_params(params_path)
+    keep_freed_memory()
     if params.common.num_threads:
         torch.set_num_threads(params.common.num_threads)
     seed_everything(params.common.seed)

@@ -1,10 +1,12 @@
 """Combined cost volumes (paper eq. 1): concatenation features ‖ group-wise correlation.
 
-Two builders, both vectorised (no Python loop over disparities):
+Two builders:
 
-* ``dense_combined_volume`` — every integer disparity 0..D−1 (the fused volumes at 1/8–1/32);
+* ``dense_combined_volume`` — every integer disparity 0..D−1 (the fused volumes at 1/8–1/32),
+  vectorised over disparities, differentiated by autograd;
 * ``sampled_combined_volume`` — per-pixel, real-valued hypotheses (the cascade volumes at 1/4,
-  1/2), with the right features linearly interpolated along the epipolar line.
+  1/2), with the right features linearly interpolated along the epipolar line; built plane by
+  plane with a hand-written backward, because these are the largest volumes of the network.
 
 Both gather whole per-pixel feature vectors (``index_select`` on a channels-last table) from a
 zero-bordered copy of the right features, so "x − d outside the image" reads zeros. In the dense
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from torch.autograd.function import FunctionCtx, once_differentiable
 
 
 def _check_groups(channels: int, groups: int) -> None:
@@ -40,6 +43,13 @@ def _gather_columns(right: torch.Tensor, columns: torch.Tensor, left_pad: int) -
     return picked.view(*columns.shape, channels)
 
 
+def _group_mean(channels: int, groups: int, like: torch.Tensor) -> torch.Tensor:
+    """(C, G) block matrix of 1/(channels per group): ``x @ it`` is the per-group mean."""
+    per_group = channels // groups
+    eye = torch.eye(groups, dtype=like.dtype, device=like.device)
+    return eye.repeat_interleave(per_group, dim=0).div_(per_group)
+
+
 def _combine(
     left_gwc: torch.Tensor, left_concat: torch.Tensor, right: torch.Tensor, groups: int, extra: list[torch.Tensor]
 ) -> torch.Tensor:
@@ -52,10 +62,9 @@ def _combine(
     batch, num, height, width, _ = right.shape
     # Group means as one matrix product with a block matrix of 1/(channels per group): the same
     # sums, much faster than a reduction over a tiny innermost axis.
-    per_group = gwc_channels // groups
-    group_mean = torch.eye(groups, dtype=right.dtype, device=right.device).repeat_interleave(per_group, dim=0)
     product = left_gwc * right[..., :gwc_channels]
-    correlation = (product.view(-1, gwc_channels) @ group_mean.div_(per_group)).view(batch, num, height, width, groups)
+    correlation = (product.view(-1, gwc_channels) @ _group_mean(gwc_channels, groups, right))
+    correlation = correlation.view(batch, num, height, width, groups)
     left_concat = left_concat.expand(batch, num, height, width, left_concat.shape[-1])
     volume = torch.cat((left_concat, right[..., gwc_channels:], correlation, *extra), dim=-1)
     return volume.permute(0, 4, 1, 2, 3)
@@ -83,24 +92,92 @@ def dense_combined_volume(
     return _combine(_channels_last(left_gwc).unsqueeze(1), left_concat, right, groups, [])
 
 
-def warp_right(right: torch.Tensor, hypotheses: torch.Tensor) -> torch.Tensor:
-    """Right features sampled at x − d for every per-pixel hypothesis d (linear interpolation
-    along x, zeros outside the image): (B, C, H, W) × (B, N, H, W) → (B, N, H, W, C), channels last.
+class _PlaneSampler:
+    """Right features at x − d for one hypothesis plane d (B, H, W): the two gathered columns
+    of a copy padded with one zero column each side, and the linear-interpolation weight."""
 
-    Exact two-tap interpolation from two column gathers and a ``lerp``; gradients reach
-    ``hypotheses`` through the interpolation weights.
+    def __init__(self, right: torch.Tensor) -> None:
+        batch, self.channels, height, self.width = right.shape
+        self.table = _channels_last(F.pad(right, (1, 1))).view(-1, self.channels)
+        self.rows = torch.arange(batch * height, device=right.device).view(batch, height, 1) * (self.width + 2)
+
+    def positions(self, plane: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(flat index of the left tap, weight (B, H, W, 1), mask of unclamped positions)."""
+        x = torch.arange(self.width, device=plane.device, dtype=plane.dtype)
+        # clamping keeps out-of-image samples on the zero columns (value and gradient 0 there)
+        raw = x - plane + 1.0
+        position = raw.clamp(0.0, self.width + 1.0)
+        base = position.floor().clamp_(max=self.width)
+        index = (base.long() + self.rows).view(-1)
+        inside = (raw >= 0.0) & (raw <= self.width + 1.0)
+        return index, (position - base).unsqueeze(-1), inside
+
+    def taps(self, index: torch.Tensor, shape: torch.Size) -> tuple[torch.Tensor, torch.Tensor]:
+        """The two gathered columns, (B, H, W, C) each."""
+        return (self.table.index_select(0, index).view(*shape, self.channels),
+                self.table.index_select(0, index + 1).view(*shape, self.channels))
+
+
+class _SampledVolume(torch.autograd.Function):
+    """The sampled combined volume, built one hypothesis plane at a time, with a backward of its
+    own that recomputes each plane's samples from the inputs.
+
+    Autograd through the vectorised construction keeps the gathered and interpolated right
+    features and the correlation products of every plane (four full-size volumes of C channels)
+    and needs as many again in its backward; this node keeps only the inputs.
     """
-    width = right.shape[-1]
-    x = torch.arange(width, device=right.device, dtype=hypotheses.dtype)
-    # Positions in a copy padded with one zero column each side; clamping to the borders keeps
-    # out-of-image samples on the zero columns (value and gradient 0 there).
-    position = (x - hypotheses + 1.0).clamp(0.0, width + 1.0)
-    base = position.detach().floor().clamp_(max=width)
-    weight = (position - base).unsqueeze(-1)
-    index = base.long()
-    low = _gather_columns(right, index, 1)
-    high = _gather_columns(right, index + 1, 1)
-    return torch.lerp(low, high, weight)
+
+    @staticmethod
+    def forward(ctx: FunctionCtx, left_gwc: torch.Tensor, left_concat: torch.Tensor, right: torch.Tensor,
+                hypotheses: torch.Tensor, groups: int) -> torch.Tensor:
+        gwc_channels, concat_channels = left_gwc.shape[1], left_concat.shape[1]
+        batch, planes, height, width = hypotheses.shape
+        sampler = _PlaneSampler(right)
+        left = _channels_last(left_gwc)
+        group_mean = _group_mean(gwc_channels, groups, right)
+        volume = right.new_empty(batch, planes, height, width, 2 * concat_channels + groups + 1)
+        volume[..., :concat_channels] = _channels_last(left_concat).unsqueeze(1)
+        volume[..., -1] = hypotheses
+        for n in range(planes):
+            index, weight, _ = sampler.positions(hypotheses[:, n])
+            low, high = sampler.taps(index, weight.shape[:-1])
+            warped = torch.lerp(low, high, weight)
+            volume[:, n, ..., concat_channels : 2 * concat_channels] = warped[..., gwc_channels:]
+            product = (left * warped[..., :gwc_channels]).view(-1, gwc_channels)
+            volume[:, n, ..., 2 * concat_channels : -1] = (product @ group_mean).view(batch, height, width, groups)
+        ctx.save_for_backward(left_gwc, left_concat, right, hypotheses)
+        ctx.groups = groups
+        return volume.permute(0, 4, 1, 2, 3)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: FunctionCtx, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+        left_gwc, left_concat, right, hypotheses = ctx.saved_tensors
+        gwc_channels, concat_channels = left_gwc.shape[1], left_concat.shape[1]
+        batch, planes, height, width = hypotheses.shape
+        grad = grad.permute(0, 2, 3, 4, 1).contiguous()  # (B, N, H, W, C_volume)
+        sampler = _PlaneSampler(right)
+        left = _channels_last(left_gwc)
+        group_mean = _group_mean(gwc_channels, ctx.groups, right)
+        grad_left = torch.zeros_like(left)
+        grad_table = torch.zeros_like(sampler.table)
+        grad_hypotheses = grad[..., -1].clone()
+        for n in range(planes):
+            index, weight, inside = sampler.positions(hypotheses[:, n])
+            low, high = sampler.taps(index, weight.shape[:-1])
+            grad_correlation = (grad[:, n, ..., 2 * concat_channels : -1].reshape(-1, ctx.groups) @ group_mean.t())
+            grad_correlation = grad_correlation.view(batch, height, width, gwc_channels)
+            grad_left.addcmul_(grad_correlation, torch.lerp(low[..., :gwc_channels], high[..., :gwc_channels], weight))
+            grad_concat = grad[:, n, ..., concat_channels : 2 * concat_channels]
+            grad_warped = torch.cat((grad_correlation.mul_(left), grad_concat), dim=-1)
+            grad_weight = (grad_warped * (high - low)).sum(-1)
+            grad_hypotheses[:, n] -= grad_weight * inside
+            grad_high = grad_warped * weight
+            grad_table.index_add_(0, index + 1, grad_high.view(-1, sampler.channels))
+            grad_table.index_add_(0, index, grad_warped.sub_(grad_high).view(-1, sampler.channels))
+        grad_right = grad_table.view(batch, height, width + 2, -1)[:, :, 1 : width + 1].permute(0, 3, 1, 2)
+        grad_left_concat = grad[..., :concat_channels].sum(1).permute(0, 3, 1, 2)
+        return grad_left.permute(0, 3, 1, 2), grad_left_concat, grad_right, grad_hypotheses, None
 
 
 def sampled_combined_volume(
@@ -113,13 +190,11 @@ def sampled_combined_volume(
 ) -> torch.Tensor:
     """Volume over per-pixel hypotheses (B, N, H, W) from (B, C, H, W) features: channels
     ``[concat_left, concat_right, gwc, hypothesis value]`` → (B, 2·C_concat + groups + 1, N, H, W).
-    The hypothesis value is an input channel because, unlike the dense volume, plane n means a
-    different disparity at every pixel."""
-    right = warp_right(torch.cat((right_gwc, right_concat), dim=1), hypotheses)
-    return _combine(
-        _channels_last(left_gwc).unsqueeze(1),
-        _channels_last(left_concat).unsqueeze(1),
-        right,
-        groups,
-        [hypotheses.unsqueeze(-1)],
-    )
+
+    The right features are sampled at x − d for every hypothesis d by linear interpolation along
+    x (zeros outside the image); gradients reach the hypotheses through the interpolation
+    weights. The hypothesis value is an input channel because, unlike the dense volume, plane n
+    means a different disparity at every pixel."""
+    _check_groups(left_gwc.shape[1], groups)
+    right = torch.cat((right_gwc, right_concat), dim=1)
+    return _SampledVolume.apply(left_gwc, left_concat, right, hypotheses.contiguous(), groups)

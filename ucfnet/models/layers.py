@@ -8,6 +8,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ucfnet.models.conv3d import Conv3d, UpConv3d
+from ucfnet.models.norm_act import fusable, norm_activation
 
 ACTIVATIONS = ("relu", "mish")
 
@@ -107,9 +108,24 @@ def conv_bn(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 
     return ConvNorm(conv, nn.BatchNorm2d(out_channels))
 
 
-def conv_bn_act(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1) -> nn.Sequential:
+class ConvNormAct(nn.Sequential):
+    """``ConvNorm`` then the switchable ``Activation`` (a Sequential, so parameter names stay
+    ``0.conv``, ``0.norm``). In training the norm and activation run as one autograd node that
+    keeps one volume fewer for the backward (``ucfnet.models.norm_act``)."""
+
+    def __init__(self, conv_norm: ConvNorm, activation: Activation) -> None:
+        super().__init__(conv_norm, activation)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        conv_norm, activation = self[0], self[1]
+        if conv_norm.training and torch.is_grad_enabled() and fusable(conv_norm.norm):
+            return norm_activation(conv_norm.conv(x), conv_norm.norm, activation.kind)
+        return activation(conv_norm(x))
+
+
+def conv_bn_act(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1) -> ConvNormAct:
     """2D convolution, batch norm and the switchable activation."""
-    return nn.Sequential(conv_bn(in_channels, out_channels, kernel, stride), Activation())
+    return ConvNormAct(conv_bn(in_channels, out_channels, kernel, stride), Activation())
 
 
 def conv_bn_3d(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1) -> ConvNorm:
@@ -118,9 +134,9 @@ def conv_bn_3d(in_channels: int, out_channels: int, kernel: int = 3, stride: int
     return ConvNorm(conv, nn.BatchNorm3d(out_channels))
 
 
-def conv_bn_act_3d(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1) -> nn.Sequential:
+def conv_bn_act_3d(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1) -> ConvNormAct:
     """3D convolution, batch norm and the switchable activation."""
-    return nn.Sequential(conv_bn_3d(in_channels, out_channels, kernel, stride), Activation())
+    return ConvNormAct(conv_bn_3d(in_channels, out_channels, kernel, stride), Activation())
 
 
 def deconv_bn_3d(in_channels: int, out_channels: int) -> ConvNorm:
