@@ -1,13 +1,14 @@
 """Time and memory of one UCFNet training step (forward, stage losses, backward, Adam).
 
 Prints the median step time and the peak resident memory (RSS high-water mark) for the
-paper-size setting (256×512 crop, batch 1, max_disp 256, width 1.0) and for a smaller one. Each
+paper-size setting (256×512 crop, batch 1, max_disp 256, width 1.0) and for the default
+profile's pre-training step (crop, batch, max_disp and width read from ``params.yaml``). Each
 setting runs in its own process, so one peak does not hide the other::
 
-    python benchmarks/train_step.py                       # both settings, 2 threads
-    python benchmarks/train_step.py --small-width 0.25 --small-max-disp 64 --small-height 192 \\
-        --small-width-px 384 --repeats 5
+    python benchmarks/train_step.py --repeats 5           # both settings, 2 threads
+    python benchmarks/train_step.py --only small --small-height 192 --small-width-px 384
     python benchmarks/train_step.py --only small --device cuda --amp
+    python benchmarks/train_step.py --return-freed-memory # without ucfnet.allocator's settings
 
 A benchmark, not a test: on a shared machine take the medians as indicative; the CPU time per
 step (all threads) is less sensitive to other jobs than the wall time.
@@ -22,10 +23,14 @@ import statistics
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import torch
 
 from ucfnet.allocator import keep_freed_memory
+from ucfnet.config import load_params
+
+PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 
 
 def _peak_rss_mb() -> float:
@@ -85,7 +90,7 @@ def _child(args: argparse.Namespace, which: str) -> dict[str, float]:
         sys.executable, __file__, "--child",
         "--max-disp", str(getattr(args, f"{prefix}max_disp")), "--width", str(getattr(args, f"{prefix}width")),
         "--height", str(getattr(args, f"{prefix}height")), "--width-px", str(getattr(args, f"{prefix}width_px")),
-        "--batch", str(args.batch), "--repeats", str(args.repeats), "--warmup", str(args.warmup),
+        "--batch", str(getattr(args, f"{prefix}batch")), "--repeats", str(args.repeats), "--warmup", str(args.warmup),
         "--threads", str(args.threads), "--device", args.device,
     ] + (["--amp"] if args.amp else []) + (["--return-freed-memory"] if args.return_freed_memory else [])
     out = subprocess.run(command, check=True, capture_output=True, text=True).stdout
@@ -93,15 +98,17 @@ def _child(args: argparse.Namespace, which: str) -> dict[str, float]:
 
 
 def main() -> None:
+    default = load_params(PARAMS)
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--max-disp", type=int, default=256)
     parser.add_argument("--width", type=float, default=1.0)
     parser.add_argument("--height", type=int, default=256)
     parser.add_argument("--width-px", type=int, default=512)
-    parser.add_argument("--small-max-disp", type=int, default=64)
-    parser.add_argument("--small-width", type=float, default=0.25)
-    parser.add_argument("--small-height", type=int, default=192)
-    parser.add_argument("--small-width-px", type=int, default=384)
+    parser.add_argument("--small-max-disp", type=int, default=default.model.max_disp)
+    parser.add_argument("--small-width", type=float, default=default.model.width)
+    parser.add_argument("--small-height", type=int, default=default.pretrain.crop[0])
+    parser.add_argument("--small-width-px", type=int, default=default.pretrain.crop[1])
+    parser.add_argument("--small-batch", type=int, default=default.pretrain.batch_size)
     parser.add_argument("--batch", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--warmup", type=int, default=1)
