@@ -82,7 +82,8 @@ class ConvNorm(nn.Module):
 
     In eval mode the norm (then an affine map with fixed statistics) is folded into the
     convolution's weights and bias on the fly: the same function in one pass instead of two,
-    with no cached copy that could go stale. In training mode it is the usual conv → BN.
+    with no cached copy that could go stale. In training mode it is conv → BN, the BN computed by
+    ``ucfnet.models.norm_act`` (the same function as ``nn.BatchNorm*``).
     """
 
     def __init__(self, conv: nn.Conv2d | nn.Conv3d | nn.ConvTranspose3d, norm: nn.BatchNorm2d | nn.BatchNorm3d):
@@ -91,6 +92,8 @@ class ConvNorm(nn.Module):
         self.norm = norm
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.norm.training and torch.is_grad_enabled() and fusable(self.norm):
+            return norm_activation(self.conv(x), self.norm, "identity")
         if self.training or self.norm.running_var is None:
             return self.norm(self.conv(x))
         scale = self.norm.weight * torch.rsqrt(self.norm.running_var + self.norm.eps)
@@ -118,7 +121,7 @@ class ConvNormAct(nn.Sequential):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         conv_norm, activation = self[0], self[1]
-        if conv_norm.training and torch.is_grad_enabled() and fusable(conv_norm.norm):
+        if conv_norm.norm.training and torch.is_grad_enabled() and fusable(conv_norm.norm):
             return norm_activation(conv_norm.conv(x), conv_norm.norm, activation.kind)
         return activation(conv_norm(x))
 
