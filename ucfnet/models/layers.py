@@ -8,7 +8,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ucfnet.models.conv3d import Conv3d, UpConv3d
-from ucfnet.models.norm_act import fusable, norm_activation
+from ucfnet.models.norm_act import fusable, mish_, norm_activation
 
 ACTIVATIONS = ("relu", "mish")
 
@@ -37,19 +37,15 @@ def _flat_view(x: torch.Tensor) -> torch.Tensor | None:
 def mish_inference_(x: torch.Tensor) -> torch.Tensor:
     """In-place Mish for CPU inference, about 3× faster than ``F.mish`` (whose ``log1p`` is slow).
 
-    Uses the identity tanh(softplus(x)) = n / (n + 2) with n = eˣ(eˣ + 2) — the same function, one
-    ``exp`` instead of exp + log1p + tanh — evaluated chunk by chunk so the few elementwise passes
-    run in cache. x is clamped at 20 inside the exponential only, where n / (n + 2) is already 1 in
-    float32. Not differentiable: used only where no gradient is needed.
+    Uses the identity tanh(softplus(x)) = n / (n + 2) with n = eˣ(eˣ + 2) (``norm_act.mish_``) —
+    the same function, one ``exp`` instead of exp + log1p + tanh — evaluated chunk by chunk so the
+    few elementwise passes run in cache. Not differentiable: used only where no gradient is needed.
     """
     flat = _flat_view(x)
     if flat is None:
         return F.mish(x, inplace=True)
     for start in range(0, flat.numel(), MISH_CHUNK):
-        chunk = flat[start : start + MISH_CHUNK]
-        e = torch.exp(chunk.clamp(max=20.0))
-        n = (e + 2.0).mul_(e)
-        chunk.mul_(n.div_(n + 2.0))
+        mish_(flat[start : start + MISH_CHUNK])
     return x
 
 

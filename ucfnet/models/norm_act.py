@@ -1,5 +1,5 @@
 """Batch norm and activation as one autograd node for training (the same function as
-``BatchNorm`` then ``ReLU``/``Mish``, or the batch norm alone).
+``BatchNorm`` then ``ReLU``/``Mish``, or the batch norm alone), and the Mish maths.
 
 Unfused, a conv → BN → Mish layer keeps three volumes for its backward: the convolution's output
 (for BN), the normalised volume (for Mish) and Mish's output (for the next layer). The fused node
@@ -11,33 +11,51 @@ Mish and its derivative are computed from one exponential: with e = exp(z) and n
 tanh(softplus(z)) = n / (n + 2) and d mish / dz = (n + 4 z e (e + 1) / (n + 2)) / (n + 2).
 z is clamped at 20 inside the exponential only, where n / (n + 2) is already 1 in float32.
 
-On channels-last tensors (every volume and feature map of the stereo network) the statistics and
-the affine maps run on a (rows, k·C) matrix view of the memory, k chosen so that a row spans 64
-values: PyTorch's own channels-last batch norm is 6–8× slower than that when C is 4–8 (the
-default profile's width 0.25).
+On channels-last tensors (every volume and feature map of the stereo network) the node works on
+a (rows, k·C) matrix view of the memory, k chosen so that a row spans 64 values (PyTorch's own
+channels-last batch norm is 6–8× slower than that when C is 4–8, the default profile's width
+0.25), and runs its dozen elementwise passes chunk by chunk, so that a chunk and its
+temporaries stay in cache instead of streaming every full-size volume through memory a dozen
+times.
 """
 
 from __future__ import annotations
+
+from collections.abc import Iterator
 
 import torch
 from torch import nn
 from torch.autograd.function import FunctionCtx, once_differentiable
 
 EXP_CLAMP = 20.0
+ROW_VALUES = 64  # values per row of the matrix view: whole vector registers along a row
+CHUNK_VALUES = 1 << 17  # values per chunk of the elementwise passes (512 KiB of float32)
+KINDS = ("relu", "mish", "identity")
 
 
-def _mish_ratio(z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(e, n, 1 / (n + 2)) for e = exp(min(z, 20)), n = e (e + 2)."""
+def mish_(z: torch.Tensor) -> torch.Tensor:
+    """Mish in place: z · n / (n + 2). Not differentiable (used where autograd is not recording)."""
     e = torch.exp(z.clamp(max=EXP_CLAMP))
     n = (e + 2.0).mul_(e)
-    return e, n, (n + 2.0).reciprocal_()
+    return z.mul_(n.div_(n + 2.0))
 
 
-def _channel_view(values: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    return values.view(1, -1, *([1] * (like.dim() - 2)))
+def mish_derivative(z: torch.Tensor) -> torch.Tensor:
+    """d mish / dz, a new tensor."""
+    e = torch.exp(z.clamp(max=EXP_CLAMP))
+    n = (e + 2.0).mul_(e)
+    inverse = (n + 2.0).reciprocal_()
+    return (e + 1.0).mul_(e).mul_(z).mul_(inverse).mul_(4.0).add_(n).mul_(inverse)
 
 
-ROW_VALUES = 64  # values per row of the matrix view: whole vector registers along a row
+def _activate_(z: torch.Tensor, kind: str) -> torch.Tensor:
+    if kind == "relu":
+        return z.clamp_(min=0.0)
+    return mish_(z) if kind == "mish" else z
+
+
+def _derivative(z: torch.Tensor, kind: str) -> torch.Tensor:
+    return z > 0 if kind == "relu" else mish_derivative(z)
 
 
 def _channels_last_format(x: torch.Tensor) -> torch.memory_format:
@@ -57,43 +75,77 @@ def _rows(x: torch.Tensor) -> tuple[torch.Tensor, int] | None:
     return x.permute(0, *range(2, x.dim()), 1).reshape(-1, k * channels), k
 
 
-def _column_sums(rows: torch.Tensor, k: int) -> torch.Tensor:
-    return rows.sum(0).view(k, -1).sum(0)
+def _chunks(rows: torch.Tensor) -> Iterator[slice]:
+    step = max(1, CHUNK_VALUES // rows.shape[1])
+    for start in range(0, rows.shape[0], step):
+        yield slice(start, start + step)
 
 
-def _rows_batch_norm(x: torch.Tensor, rows: torch.Tensor, k: int, weight: torch.Tensor, bias: torch.Tensor,
-                     running_mean: torch.Tensor, running_var: torch.Tensor, momentum: float,
-                     eps: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Training-mode batch norm of channels-last ``x`` through its matrix view: (out, mean, invstd),
-    the running statistics updated (the variance unbiased, as nn.BatchNorm does)."""
-    count = rows.shape[0] * k
-    mean = _column_sums(rows, k) / count
-    var = _column_sums((rows - mean.repeat(k)).square_(), k) / count
-    invstd = (var + eps).rsqrt()
+def _per_channel(sums: torch.Tensor, k: int) -> torch.Tensor:
+    """(k·C) column sums → (C) channel sums."""
+    return sums.view(k, -1).sum(0)
+
+
+def _channel_view(values: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    return values.view(1, -1, *([1] * (like.dim() - 2)))
+
+
+def _affine(mean: torch.Tensor, invstd: torch.Tensor, weight: torch.Tensor,
+            bias: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(scale, shift) per channel: norm(x) = x · scale + shift."""
     scale = invstd * weight
+    return scale, bias - mean * scale
+
+
+def _rows_forward(x: torch.Tensor, rows: torch.Tensor, k: int, weight: torch.Tensor, bias: torch.Tensor,
+                  running_mean: torch.Tensor, running_var: torch.Tensor, momentum: float, eps: float,
+                  kind: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """activation(batch norm(x)) through the matrix view: (out, mean, invstd); the running
+    statistics updated (the variance unbiased, as nn.BatchNorm does)."""
+    count = rows.shape[0] * k
+    mean = _per_channel(rows.sum(0), k) / count
+    tiled_mean = mean.repeat(k)
+    squares = torch.zeros_like(tiled_mean)
+    for part in _chunks(rows):
+        squares += (rows[part] - tiled_mean).square_().sum(0)
+    var = _per_channel(squares, k) / count
+    invstd = (var + eps).rsqrt()
+    scale, shift = (v.repeat(k) for v in _affine(mean, invstd, weight, bias))
     out = torch.empty_like(x)
     out_rows, _ = _rows(out)
-    torch.addcmul((bias - mean * scale).repeat(k), rows, scale.repeat(k), out=out_rows)
-    with torch.no_grad():
-        running_mean.mul_(1.0 - momentum).add_(mean, alpha=momentum)
-        running_var.mul_(1.0 - momentum).add_(var * (count / max(count - 1, 1)), alpha=momentum)
+    for part in _chunks(rows):
+        _activate_(torch.addcmul(shift, rows[part], scale, out=out_rows[part]), kind)
+    running_mean.mul_(1.0 - momentum).add_(mean, alpha=momentum)
+    running_var.mul_(1.0 - momentum).add_(var * (count / max(count - 1, 1)), alpha=momentum)
     return out, mean, invstd
 
 
-def _rows_batch_norm_backward(grad: torch.Tensor, x: torch.Tensor, weight: torch.Tensor, mean: torch.Tensor,
-                              invstd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(grad_x, grad_weight, grad_bias) of the training-mode batch norm, both tensors channels-last:
-    grad_x = a·grad + b·x + c per channel."""
-    (rows, k), (grad_rows, _) = _rows(x), _rows(grad.contiguous(memory_format=_channels_last_format(x)))
+def _rows_backward(grad: torch.Tensor, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor,
+                   mean: torch.Tensor, invstd: torch.Tensor,
+                   kind: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(grad_x, grad_weight, grad_bias) through the matrix view, both tensors channels-last.
+    With g the gradient at the norm's output, grad_x = a·g + b·x + c per channel."""
+    (rows, k), (grad_rows, _) = _rows(x), _rows(grad)
     count = rows.shape[0] * k
-    grad_bias = _column_sums(grad_rows, k)
-    grad_weight = (_column_sums(grad_rows * rows, k) - mean * grad_bias) * invstd  # Σ grad · x̂
+    scale, shift = (v.repeat(k) for v in _affine(mean, invstd, weight, bias))
+    grad_norm = grad_rows if kind == "identity" else torch.empty_like(grad_rows)
+    sum_grad, sum_grad_x = torch.zeros_like(scale), torch.zeros_like(scale)
+    for part in _chunks(rows):
+        g = grad_rows[part]
+        if kind != "identity":
+            g = torch.mul(g, _derivative(torch.addcmul(shift, rows[part], scale), kind), out=grad_norm[part])
+        sum_grad += g.sum(0)
+        sum_grad_x += (g * rows[part]).sum(0)
+    grad_bias = _per_channel(sum_grad, k)
+    grad_weight = (_per_channel(sum_grad_x, k) - mean * grad_bias) * invstd  # Σ g · x̂
     a = invstd * weight
     b = -a * invstd * grad_weight / count
     c = -a * grad_bias / count - b * mean
+    a, b, c = a.repeat(k), b.repeat(k), c.repeat(k)
     grad_x = torch.empty_like(x)
     grad_x_rows, _ = _rows(grad_x)
-    torch.addcmul(c.repeat(k), rows, b.repeat(k), out=grad_x_rows).addcmul_(grad_rows, a.repeat(k))
+    for part in _chunks(rows):
+        torch.addcmul(c, rows[part], b, out=grad_x_rows[part]).addcmul_(grad_norm[part], a)
     return grad_x, grad_weight, grad_bias
 
 
@@ -106,41 +158,28 @@ class _NormActivation(torch.autograd.Function):
         if rows is None:
             out, mean, invstd = torch.native_batch_norm(x, weight, bias, running_mean, running_var, True, momentum,
                                                         eps)
+            _activate_(out, kind)
         else:
-            out, mean, invstd = _rows_batch_norm(x, *rows, weight, bias, running_mean, running_var, momentum, eps)
-        if kind == "identity":
-            ctx.save_for_backward(x, weight, bias, mean, invstd)
-        elif kind == "relu":
-            out.clamp_(min=0.0)
-            ctx.save_for_backward(x, weight, bias, mean, invstd, out)
-        else:
-            _, n, inverse = _mish_ratio(out)
-            out.mul_(n.mul_(inverse))
-            ctx.save_for_backward(x, weight, bias, mean, invstd)
+            out, mean, invstd = _rows_forward(x, *rows, weight, bias, running_mean, running_var, momentum, eps, kind)
+        ctx.save_for_backward(x, weight, bias, mean, invstd)
         ctx.kind, ctx.eps = kind, eps
         return out
 
     @staticmethod
     @once_differentiable
     def backward(ctx: FunctionCtx, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
-        x, weight, bias, mean, invstd, *relu_out = ctx.saved_tensors
-        on_rows = _rows(x) is not None
-        grad = grad.contiguous(memory_format=_channels_last_format(x) if on_rows else torch.contiguous_format)
-        if ctx.kind == "identity":
-            grad_norm = grad
-        elif ctx.kind == "relu":
-            grad_norm = grad * (relu_out[0] > 0)
+        x, weight, bias, mean, invstd = ctx.saved_tensors
+        if _rows(x) is not None:
+            grad = grad.contiguous(memory_format=_channels_last_format(x))
+            grad_x, grad_weight, grad_bias = _rows_backward(grad, x, weight, bias, mean, invstd, ctx.kind)
         else:
-            scale = invstd * weight
-            z = torch.addcmul(_channel_view(bias - mean * scale, x), x, _channel_view(scale, x))
-            e, n, inverse = _mish_ratio(z)
-            derivative = (e + 1.0).mul_(e).mul_(z).mul_(inverse).mul_(4.0).add_(n).mul_(inverse)
-            grad_norm = derivative.mul_(grad)
-        if on_rows:
-            grad_x, grad_weight, grad_bias = _rows_batch_norm_backward(grad_norm, x, weight, mean, invstd)
-        else:
+            grad = grad.contiguous()
+            if ctx.kind != "identity":
+                scale, shift = _affine(mean, invstd, weight, bias)
+                z = torch.addcmul(_channel_view(shift, x), x, _channel_view(scale, x))
+                grad = grad * _derivative(z, ctx.kind)
             grad_x, grad_weight, grad_bias = torch.ops.aten.native_batch_norm_backward(
-                grad_norm, x, weight, None, None, mean, invstd, True, ctx.eps, list(ctx.needs_input_grad[:3]))
+                grad, x, weight, None, None, mean, invstd, True, ctx.eps, list(ctx.needs_input_grad[:3]))
         return grad_x, grad_weight, grad_bias, None, None, None, None, None
 
 
@@ -153,8 +192,10 @@ def fusable(norm: nn.Module) -> bool:
 
 
 def norm_activation(x: torch.Tensor, norm: nn.BatchNorm2d | nn.BatchNorm3d, kind: str) -> torch.Tensor:
-    """Training-mode ``activation(norm(x))`` as one node (``kind`` "relu", "mish" or "identity"); updates the
-    running statistics and ``num_batches_tracked`` as ``norm`` would."""
+    """Training-mode ``activation(norm(x))`` as one node (``kind`` "relu", "mish" or "identity");
+    updates the running statistics and ``num_batches_tracked`` as ``norm`` would."""
+    if kind not in KINDS:
+        raise ValueError(f"activation must be one of {KINDS}, got {kind!r}")
     norm.num_batches_tracked.add_(1)
     momentum = 1.0 / float(norm.num_batches_tracked) if norm.momentum is None else norm.momentum
     return _NormActivation.apply(x, norm.weight, norm.bias, norm.running_mean, norm.running_var, momentum,
