@@ -118,6 +118,8 @@ def test_config_is_json_and_rebuilds_the_network(tmp_path) -> None:
         "max_disp": 64, "width": 0.125, "activation": "relu", "cascade_planes": [8, 4], "refinement": True,
     }
     path = save_checkpoint(tmp_path / "model.pt", stereo=model)
+    # the same weights give the same bytes (DVC hashes them), whatever the file is called
+    assert save_checkpoint(tmp_path / "other-name.pt", stereo=model).read_bytes() == path.read_bytes()
     restored = load_checkpoint(path).stereo
     assert isinstance(restored, UCFNet) and restored.config == model.config
     left, right = torch.rand(1, 3, 32, 64), torch.rand(1, 3, 32, 64)

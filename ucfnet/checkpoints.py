@@ -72,8 +72,10 @@ def save_checkpoint(
         "training": training,
     }
     path = Path(path)
-    with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
+    # Through a file handle: given a path, torch.save names the archive's records after the
+    # (random) temporary file, and the same weights would hash differently on every run.
+    with atomic_path(path) as tmp, open(tmp, "wb") as handle:
+        torch.save(payload, handle)
     return path
 
 
