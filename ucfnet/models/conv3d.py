@@ -26,10 +26,15 @@ def onednn_ready(x: torch.Tensor) -> bool:
     return x.device.type == "cpu" and x.dtype == torch.float32 and torch.backends.mkldnn.is_available()
 
 
+def _records_grad(x: torch.Tensor, weight: torch.Tensor) -> bool:
+    """Whether autograd will differentiate a convolution of ``x`` with ``weight``."""
+    return torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad)
+
+
 def _backward_takes_slow_kernel(x: torch.Tensor, weight: torch.Tensor, groups: int) -> bool:
     batch, channels, depth, height = x.shape[:4]
-    needs_grad = torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad)
-    return needs_grad and groups == 1 and batch == 1 and batch * channels * depth * height <= SLOW_KERNEL_LIMIT
+    small = batch * channels * depth * height <= SLOW_KERNEL_LIMIT
+    return _records_grad(x, weight) and groups == 1 and batch == 1 and small
 
 
 def _width_halves_conv(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride: Triple,
@@ -117,9 +122,12 @@ class _TransposedConv3d(torch.autograd.Function):
 
     @staticmethod
     @torch.autograd.function.once_differentiable
-    def backward(ctx: torch.autograd.function.FunctionCtx, grad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def backward(ctx: torch.autograd.function.FunctionCtx,
+                 grad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         x, weight = ctx.saved_tensors
         grad = grad.contiguous(memory_format=torch.channels_last_3d)
+        if not ctx.needs_input_grad[1]:
+            return conv3d(grad, weight, None, (2, 2, 2), (1, 1, 1)), None
         with torch.enable_grad():
             leaf = weight.detach().requires_grad_()
             grad_x = conv3d(grad, leaf, None, (2, 2, 2), (1, 1, 1))
@@ -146,7 +154,7 @@ class UpConv3d(nn.ConvTranspose3d):
         """The transposed convolution with explicit weights (lets ``ConvNorm`` fold a batch norm in)."""
         if not onednn_ready(x):
             return F.conv_transpose3d(x, weight, bias, self.stride, self.padding, self.output_padding)
-        if not (torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad)):
+        if not _records_grad(x, weight):
             return _sub_pixel_transposed(x, weight, bias)
         out = _TransposedConv3d.apply(x, weight)
         return out if bias is None else out + bias.view(1, -1, 1, 1, 1)

@@ -32,15 +32,26 @@ def _channels_last(x: torch.Tensor) -> torch.Tensor:
     return x.permute(0, 2, 3, 1).contiguous()
 
 
+class _ColumnTable:
+    """(B, C, H, W) right features as a channels-last (B·H·W_padded, C) table with ``left_pad``
+    zero columns on the left and one on the right, and the flat offset of each row (B, H, 1)."""
+
+    def __init__(self, right: torch.Tensor, left_pad: int) -> None:
+        batch, self.channels, height, width = right.shape
+        self.padded_width = width + left_pad + 1
+        self.table = _channels_last(F.pad(right, (left_pad, 1))).view(-1, self.channels)
+        self.rows = torch.arange(batch * height, device=right.device).view(batch, height, 1) * self.padded_width
+
+    def gather(self, index: torch.Tensor, shape: torch.Size) -> torch.Tensor:
+        """The table rows at flat ``index``, as ``shape`` × C."""
+        return self.table.index_select(0, index).view(*shape, self.channels)
+
+
 def _gather_columns(right: torch.Tensor, columns: torch.Tensor, left_pad: int) -> torch.Tensor:
     """``out[b, n, h, x] = right_padded[b, :, h, columns[b, n, h, x]]`` as (B, N, H, W, C), where
     ``right_padded`` has ``left_pad`` zero columns on the left and one on the right."""
-    batch, channels, height, width = right.shape
-    padded_width = width + left_pad + 1
-    table = _channels_last(F.pad(right, (left_pad, 1))).view(-1, channels)
-    rows = torch.arange(batch * height, device=right.device).view(batch, 1, height, 1) * padded_width
-    picked = table.index_select(0, (columns + rows).view(-1))
-    return picked.view(*columns.shape, channels)
+    table = _ColumnTable(right, left_pad)
+    return table.gather((columns + table.rows.unsqueeze(1)).view(-1), columns.shape)
 
 
 def _group_mean(channels: int, groups: int, like: torch.Tensor) -> torch.Tensor:
@@ -48,6 +59,14 @@ def _group_mean(channels: int, groups: int, like: torch.Tensor) -> torch.Tensor:
     per_group = channels // groups
     eye = torch.eye(groups, dtype=like.dtype, device=like.device)
     return eye.repeat_interleave(per_group, dim=0).div_(per_group)
+
+
+def _correlation(left: torch.Tensor, right: torch.Tensor, group_mean: torch.Tensor) -> torch.Tensor:
+    """Group-wise correlation (..., G) of channels-last gwc features (..., Cg), ``left`` broadcast
+    against ``right``. Group means as one matrix product with the block matrix of
+    :func:`_group_mean`: the same sums, much faster than a reduction over a tiny innermost axis."""
+    product = left * right
+    return (product.view(-1, product.shape[-1]) @ group_mean).view(*product.shape[:-1], group_mean.shape[1])
 
 
 def _combine(
@@ -60,11 +79,7 @@ def _combine(
     gwc_channels = left_gwc.shape[-1]
     _check_groups(gwc_channels, groups)
     batch, num, height, width, _ = right.shape
-    # Group means as one matrix product with a block matrix of 1/(channels per group): the same
-    # sums, much faster than a reduction over a tiny innermost axis.
-    product = left_gwc * right[..., :gwc_channels]
-    correlation = (product.view(-1, gwc_channels) @ _group_mean(gwc_channels, groups, right))
-    correlation = correlation.view(batch, num, height, width, groups)
+    correlation = _correlation(left_gwc, right[..., :gwc_channels], _group_mean(gwc_channels, groups, right))
     left_concat = left_concat.expand(batch, num, height, width, left_concat.shape[-1])
     volume = torch.cat((left_concat, right[..., gwc_channels:], correlation, *extra), dim=-1)
     return volume.permute(0, 4, 1, 2, 3)
@@ -92,20 +107,19 @@ def dense_combined_volume(
     return _combine(_channels_last(left_gwc).unsqueeze(1), left_concat, right, groups, [])
 
 
-class _PlaneSampler:
+class _PlaneSampler(_ColumnTable):
     """Right features at x − d for one hypothesis plane d (B, H, W): the two gathered columns
     of a copy padded with one zero column each side, and the linear-interpolation weight."""
 
     def __init__(self, right: torch.Tensor) -> None:
-        batch, self.channels, height, self.width = right.shape
-        self.table = _channels_last(F.pad(right, (1, 1))).view(-1, self.channels)
-        self.rows = torch.arange(batch * height, device=right.device).view(batch, height, 1) * (self.width + 2)
+        super().__init__(right, 1)
+        self.width = right.shape[-1]
+        self.x = torch.arange(self.width, device=right.device, dtype=right.dtype)
 
     def positions(self, plane: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(flat index of the left tap, weight (B, H, W, 1), mask of unclamped positions)."""
-        x = torch.arange(self.width, device=plane.device, dtype=plane.dtype)
         # clamping keeps out-of-image samples on the zero columns (value and gradient 0 there)
-        raw = x - plane + 1.0
+        raw = self.x - plane + 1.0
         position = raw.clamp(0.0, self.width + 1.0)
         base = position.floor().clamp_(max=self.width)
         index = (base.long() + self.rows).view(-1)
@@ -114,8 +128,7 @@ class _PlaneSampler:
 
     def taps(self, index: torch.Tensor, shape: torch.Size) -> tuple[torch.Tensor, torch.Tensor]:
         """The two gathered columns, (B, H, W, C) each."""
-        return (self.table.index_select(0, index).view(*shape, self.channels),
-                self.table.index_select(0, index + 1).view(*shape, self.channels))
+        return self.gather(index, shape), self.gather(index + 1, shape)
 
 
 class _SampledVolume(torch.autograd.Function):
@@ -143,8 +156,7 @@ class _SampledVolume(torch.autograd.Function):
             low, high = sampler.taps(index, weight.shape[:-1])
             warped = torch.lerp(low, high, weight)
             volume[:, n, ..., concat_channels : 2 * concat_channels] = warped[..., gwc_channels:]
-            product = (left * warped[..., :gwc_channels]).view(-1, gwc_channels)
-            volume[:, n, ..., 2 * concat_channels : -1] = (product @ group_mean).view(batch, height, width, groups)
+            volume[:, n, ..., 2 * concat_channels : -1] = _correlation(left, warped[..., :gwc_channels], group_mean)
         ctx.save_for_backward(left_gwc, left_concat, right, hypotheses)
         ctx.groups = groups
         return volume.permute(0, 4, 1, 2, 3)
@@ -175,7 +187,7 @@ class _SampledVolume(torch.autograd.Function):
             grad_high = grad_warped * weight
             grad_table.index_add_(0, index + 1, grad_high.view(-1, sampler.channels))
             grad_table.index_add_(0, index, grad_warped.sub_(grad_high).view(-1, sampler.channels))
-        grad_right = grad_table.view(batch, height, width + 2, -1)[:, :, 1 : width + 1].permute(0, 3, 1, 2)
+        grad_right = grad_table.view(batch, height, sampler.padded_width, -1)[:, :, 1 : width + 1].permute(0, 3, 1, 2)
         grad_left_concat = grad[..., :concat_channels].sum(1).permute(0, 3, 1, 2)
         return grad_left.permute(0, 3, 1, 2), grad_left_concat, grad_right, grad_hypotheses, None
 

@@ -8,7 +8,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ucfnet.models.conv3d import Conv3d, UpConv3d
-from ucfnet.models.norm_act import fusable, mish_, norm_activation
+from ucfnet.models.norm_act import flat_view, fusable, mish_, norm_activation
 
 ACTIVATIONS = ("relu", "mish")
 
@@ -24,16 +24,6 @@ def scale(channels: int, width: float, minimum: int = 1) -> int:
 MISH_CHUNK = 1 << 18
 
 
-def _flat_view(x: torch.Tensor) -> torch.Tensor | None:
-    """A 1-D view over all of ``x``'s elements when its memory is dense (contiguous or channels-last)."""
-    if x.is_contiguous():
-        return x.view(-1)
-    for memory_format, order in ((torch.channels_last, (0, 2, 3, 1)), (torch.channels_last_3d, (0, 2, 3, 4, 1))):
-        if x.dim() == len(order) and x.is_contiguous(memory_format=memory_format):
-            return x.permute(order).view(-1)
-    return None
-
-
 def mish_inference_(x: torch.Tensor) -> torch.Tensor:
     """In-place Mish for CPU inference, about 3× faster than ``F.mish`` (whose ``log1p`` is slow).
 
@@ -41,7 +31,7 @@ def mish_inference_(x: torch.Tensor) -> torch.Tensor:
     the same function, one ``exp`` instead of exp + log1p + tanh — evaluated chunk by chunk so the
     few elementwise passes run in cache. Not differentiable: used only where no gradient is needed.
     """
-    flat = _flat_view(x)
+    flat = flat_view(x)
     if flat is None:
         return F.mish(x, inplace=True)
     for start in range(0, flat.numel(), MISH_CHUNK):

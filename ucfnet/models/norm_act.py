@@ -62,6 +62,16 @@ def _channels_last_format(x: torch.Tensor) -> torch.memory_format:
     return torch.channels_last_3d if x.dim() == 5 else torch.channels_last
 
 
+def flat_view(x: torch.Tensor) -> torch.Tensor | None:
+    """A 1-D view over all of ``x``'s elements when its memory is dense (contiguous or channels-last)."""
+    if x.is_contiguous():
+        return x.view(-1)
+    for memory_format, order in ((torch.channels_last, (0, 2, 3, 1)), (torch.channels_last_3d, (0, 2, 3, 4, 1))):
+        if x.dim() == len(order) and x.is_contiguous(memory_format=memory_format):
+            return x.permute(order).view(-1)
+    return None
+
+
 def _rows(x: torch.Tensor) -> tuple[torch.Tensor, int] | None:
     """A (rows, k·C) view of a channels-last ``x`` (column j holds channel j mod C) and k, or None
     when ``x`` is not channels-last in memory."""
@@ -72,7 +82,7 @@ def _rows(x: torch.Tensor) -> tuple[torch.Tensor, int] | None:
     k = 1
     while k * channels < ROW_VALUES and pixels % (2 * k) == 0:
         k *= 2
-    return x.permute(0, *range(2, x.dim()), 1).reshape(-1, k * channels), k
+    return flat_view(x).view(-1, k * channels), k
 
 
 def _chunks(rows: torch.Tensor) -> Iterator[slice]:
@@ -120,12 +130,12 @@ def _rows_forward(x: torch.Tensor, rows: torch.Tensor, k: int, weight: torch.Ten
     return out, mean, invstd
 
 
-def _rows_backward(grad: torch.Tensor, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor,
-                   mean: torch.Tensor, invstd: torch.Tensor,
+def _rows_backward(grad: torch.Tensor, x: torch.Tensor, rows: torch.Tensor, k: int, weight: torch.Tensor,
+                   bias: torch.Tensor, mean: torch.Tensor, invstd: torch.Tensor,
                    kind: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(grad_x, grad_weight, grad_bias) through the matrix view, both tensors channels-last.
     With g the gradient at the norm's output, grad_x = a·g + b·x + c per channel."""
-    (rows, k), (grad_rows, _) = _rows(x), _rows(grad)
+    grad_rows, _ = _rows(grad)
     count = rows.shape[0] * k
     scale, shift = (v.repeat(k) for v in _affine(mean, invstd, weight, bias))
     grad_norm = grad_rows if kind == "identity" else torch.empty_like(grad_rows)
@@ -169,9 +179,10 @@ class _NormActivation(torch.autograd.Function):
     @once_differentiable
     def backward(ctx: FunctionCtx, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
         x, weight, bias, mean, invstd = ctx.saved_tensors
-        if _rows(x) is not None:
+        rows = _rows(x)
+        if rows is not None:
             grad = grad.contiguous(memory_format=_channels_last_format(x))
-            grad_x, grad_weight, grad_bias = _rows_backward(grad, x, weight, bias, mean, invstd, ctx.kind)
+            grad_x, grad_weight, grad_bias = _rows_backward(grad, x, *rows, weight, bias, mean, invstd, ctx.kind)
         else:
             grad = grad.contiguous()
             if ctx.kind != "identity":
