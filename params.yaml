@@ -22,7 +22,6 @@ prepare:
     max_disparity: 48.0
     seed: 2
     grayscale: false
-  target_test_pairs: 10 # held out from mono training, for its evaluation
 
 model:
   max_disp: 64          # paper: 256
@@ -90,6 +89,8 @@ iterate:
   final_round: null     # null = the last round
 
 mono:
+  dataset: synthetic-target   # the pairs mono trains on (their pseudo-labels) and is scored on
+  test_pairs: 10         # that dataset's last pairs, held out for the evaluation (need ground truth)
   width: 0.25
   max_depth: 10.0      # metres; the synthetic target spans about 0.8–9.6 m
   crop: [128, 256]

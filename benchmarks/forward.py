@@ -24,7 +24,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from ucfnet.models import UCFNet
+from ucfnet.models.stereo.network import UCFNet
 
 
 def _peak_rss_mib() -> float:

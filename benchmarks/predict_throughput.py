@@ -33,9 +33,9 @@ from distributed import Client, LocalCluster  # noqa: E402
 from prefect.testing.utilities import prefect_test_harness  # noqa: E402
 
 from flows.predict_shards import predict_shards_flow  # noqa: E402
-from ucfnet.checkpoints import save_checkpoint  # noqa: E402
 from ucfnet.data.formats import write_image  # noqa: E402
-from ucfnet.models import UCFNet  # noqa: E402
+from ucfnet.io.checkpoints import save_checkpoint  # noqa: E402
+from ucfnet.models.stereo.network import UCFNet  # noqa: E402
 
 
 def _warm_up() -> None:

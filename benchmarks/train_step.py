@@ -27,8 +27,8 @@ from pathlib import Path
 
 import torch
 
-from ucfnet.allocator import keep_freed_memory
 from ucfnet.config import load_params
+from ucfnet.runtime.allocator import keep_freed_memory
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 
@@ -40,16 +40,16 @@ def _peak_rss_mb() -> float:
 def measure(max_disp: int, width: float, height: int, width_px: int, batch: int, repeats: int, warmup: int,
             device_spec: str, amp: bool) -> dict[str, float]:
     """Run ``warmup + repeats`` steps in this process and return the timings and the RSS peak."""
-    from ucfnet.devices import resolve_device
-    from ucfnet.models import UCFNet
-    from ucfnet.training.schedules import DEFAULT_STAGE_WEIGHTS, REFINED_WEIGHTS
+    from ucfnet.config import PretrainParams
+    from ucfnet.models.stereo.network import UCFNet
+    from ucfnet.runtime.devices import resolve_device
     from ucfnet.training.stereo import stage_loss
 
     device = resolve_device(device_spec)
     torch.manual_seed(0)
     model = UCFNet(max_disp=max_disp, width=width).to(device).train()
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3, betas=(0.9, 0.999))
-    loss_fn = stage_loss({**DEFAULT_STAGE_WEIGHTS, **REFINED_WEIGHTS}, max_disp)
+    loss_fn = stage_loss(PretrainParams().loss_weights, max_disp)  # every stage and the refined output
     left = torch.rand(batch, 3, height, width_px, device=device)
     right = torch.roll(left, shifts=-8, dims=-1)
     disparity = torch.full((batch, height, width_px), 8.0, device=device)

@@ -17,7 +17,7 @@ from typing import Any
 
 from prefect.artifacts import create_markdown_artifact, create_table_artifact
 
-from ucfnet.report import Table, markdown_table
+from ucfnet.evaluation.report import Table, markdown_table
 
 log = logging.getLogger(__name__)
 

@@ -22,7 +22,7 @@ from prefect.cache_policies import NO_CACHE
 
 from flows.pipeline import pipeline_flow
 from ucfnet import ingest
-from ucfnet.report import Table, markdown_table
+from ucfnet.evaluation.report import Table, markdown_table
 
 SUMMARY_KEY = "ucfnet-ingest"
 

@@ -21,20 +21,20 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-import pyarrow as pa
-import pyarrow.parquet as pq
 import torch
 from prefect import flow, get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 from prefect_dask import DaskTaskRunner
 
-from ucfnet.atomic import atomic_directory
-from ucfnet.checkpoints import load_checkpoint
 from ucfnet.data.pairs import StereoPair
 from ucfnet.data.specs import parse_spec, resolve_dataset
-from ucfnet.devices import resolve_device
 from ucfnet.errors import ConfigError, DatasetError
-from ucfnet.inference import PREDICTION_SCHEMA, PREDICTIONS_TABLE, predict_pairs
+from ucfnet.inference.predictor import predict_pairs
+from ucfnet.inference.store import PREDICTION_SCHEMA, PREDICTIONS_TABLE
+from ucfnet.io.atomic import atomic_directory
+from ucfnet.io.checkpoints import load_checkpoint
+from ucfnet.io.tables import read_table, write_rows
+from ucfnet.runtime.devices import resolve_device
 
 ADDRESS_ENV = "UCFNET_DASK_ADDRESS"
 
@@ -71,7 +71,7 @@ def predict_shard(checkpoint: str, pairs: list[StereoPair], shard_dir: str, devi
     model = load_checkpoint(checkpoint, target)
     predict_pairs(model, pairs, shard_dir, target)
     get_run_logger().info("shard %d: %d pairs predicted into %s", index, len(pairs), shard_dir)
-    return pq.read_table(Path(shard_dir) / PREDICTIONS_TABLE).to_pylist()
+    return read_table(Path(shard_dir) / PREDICTIONS_TABLE, PREDICTION_SCHEMA, "prediction store").to_pylist()
 
 
 def _resolve_pairs(root: Path, dataset: str, data_root: Path) -> list[StereoPair]:
@@ -89,7 +89,7 @@ def _gather(store: Path, shard_dirs: list[Path], rows: list[dict[str, Any]]) -> 
         for npz in shard_dir.glob("*.npz"):
             os.replace(npz, store / npz.name)  # rows name the npz relative to the store: still valid
         shutil.rmtree(shard_dir)
-    pq.write_table(pa.Table.from_pylist(rows, schema=PREDICTION_SCHEMA), store / PREDICTIONS_TABLE)
+    write_rows(rows, PREDICTION_SCHEMA, store / PREDICTIONS_TABLE)
 
 
 @flow(name="ucfnet-predict-shards-on-dask")

@@ -25,7 +25,6 @@ prepare:
     max_disparity: 96.0
     seed: 2
     grayscale: false
-  target_test_pairs: 10 # held out from mono training, for its evaluation
 
 model:
   max_disp: 256
@@ -93,6 +92,8 @@ iterate:
   final_round: null     # null = the last round
 
 mono:
+  dataset: synthetic-target   # the pairs mono trains on (their pseudo-labels) and is scored on
+  test_pairs: 10         # that dataset's last pairs, held out for the evaluation (need ground truth)
   width: 0.25
   max_depth: 20.0      # metres (synthetic target); 80 for KITTI
   crop: [256, 512]

@@ -4,23 +4,17 @@ from __future__ import annotations
 
 import logging
 
-from ucfnet.atomic import atomic_copy
-from ucfnet.checkpoints import file_checksum, load_checkpoint, save_checkpoint
 from ucfnet.config import params_hash
-from ucfnet.jsonio import write_json
-from ucfnet.labels import usable_label_paths
-from ucfnet.runtime import (
-    METRICS,
-    finish_training,
-    loop_options,
-    parse_round,
-    resume_path,
-    round_dir,
-    run_stage,
-    start_stage,
-    target_pairs,
-)
-from ucfnet.training.schedules import AdaptSchedule, epochs_to_steps
+from ucfnet.io.atomic import atomic_copy
+from ucfnet.io.checkpoints import load_checkpoint, save_checkpoint
+from ucfnet.io.checksums import file_checksum
+from ucfnet.io.jsonio import write_json
+from ucfnet.pseudo_labels.store import usable_label_paths
+from ucfnet.runtime.datasets import target_pairs
+from ucfnet.runtime.paths import METRICS, round_dir
+from ucfnet.runtime.resume import finish_training, resume_path
+from ucfnet.runtime.stage import parse_round, run_stage, start_stage
+from ucfnet.training.schedules import AdaptSchedule, LoopOptions
 from ucfnet.training.stereo import adapt, stereo_dataset
 
 log = logging.getLogger("ucfnet.stages.adapt")
@@ -43,23 +37,17 @@ def main() -> None:
         return
     checkpoint = load_checkpoint(round_params.input_model)
     stereo, area = checkpoint.stereo, checkpoint.area
-    batch = round_params.batch_size
-
-    def steps(epochs: int) -> int:
-        return epochs_to_steps(epochs, len(pairs), batch) if epochs else 0
-
-    schedule = AdaptSchedule(
-        trunk_steps=steps(round_params.epochs),
-        refine_steps=steps(round_params.refine_epochs) if stereo.config.get("refinement", True) else 0,
-        area_steps=steps(round_params.area_epochs) if area is not None else 0,
-        trunk_lr=round_params.lr, refine_lr=round_params.refine_lr, area_lr=round_params.area_lr,
-        delta=params.area_net.delta, crop_hw=round_params.crop, stage_weights=params.pretrain.loss_weights,
+    schedule = AdaptSchedule.from_params(
+        round_params, len(pairs), area_net=params.area_net, stage_weights=params.pretrain.loss_weights,
+        refinement=stereo.config.get("refinement", True), has_area=area is not None,
     )
     resume = resume_path(out_dir, params_hash(round_params), file_checksum(round_params.input_model),
                          sorted(labels), params.common.seed)
     result = adapt(
-        stereo, area, stereo_dataset(pairs, round_params.crop, True, params.common.seed, labels), schedule,
-        loop_options(params, batch), checkpoint=resume, live_dir=out_dir / "live",
+        stereo, area,
+        stereo_dataset(pairs, round_params.crop, augment=True, seed=params.common.seed, label_paths=labels),
+        schedule, LoopOptions.from_params(params.common, round_params.batch_size),
+        checkpoint=resume, live_dir=out_dir / "live",
     )
     save_checkpoint(out_dir / "model.pt", stereo=stereo.cpu(), area=None if area is None else area.cpu(),
                     meta={"stage": f"adapt@{round_name}", "steps": result.global_step})

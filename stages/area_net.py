@@ -2,43 +2,33 @@
 
 from __future__ import annotations
 
-from ucfnet.checkpoints import file_checksum, load_checkpoint, save_checkpoint
 from ucfnet.config import params_hash
-from ucfnet.jsonio import write_json
-from ucfnet.models import AreaUncertaintyNet
-from ucfnet.runtime import (
-    METRICS,
-    RUNS,
-    dataset_pairs,
-    finish_training,
-    loop_options,
-    resume_path,
-    run_stage,
-    start_stage,
-)
+from ucfnet.io.checkpoints import load_checkpoint, save_checkpoint
+from ucfnet.io.checksums import file_checksum
+from ucfnet.io.jsonio import write_json
+from ucfnet.models.area.network import AreaUncertaintyNet
+from ucfnet.runtime.datasets import dataset_pairs
+from ucfnet.runtime.paths import METRICS, PRETRAINED_MODEL, RUNS
+from ucfnet.runtime.resume import finish_training, resume_path
+from ucfnet.runtime.stage import run_stage, start_stage
 from ucfnet.training.area import train_area_net
-from ucfnet.training.schedules import AreaSchedule, epochs_to_steps
+from ucfnet.training.schedules import AreaSchedule, LoopOptions
 from ucfnet.training.stereo import stereo_dataset
-
-PRETRAINED = RUNS / "pretrain" / "model.pt"
 
 
 def main() -> None:
     ctx = start_stage("area_net")
     params, area_params = ctx.params, ctx.params.area_net
     pairs = dataset_pairs(area_params.dataset)
-    stereo = load_checkpoint(PRETRAINED).stereo
+    stereo = load_checkpoint(PRETRAINED_MODEL).stereo
     area = AreaUncertaintyNet(width=params.area_model.width, disparity_scale=float(stereo.config["max_disp"]))
-    schedule = AreaSchedule(
-        steps=epochs_to_steps(area_params.epochs, len(pairs), area_params.batch_size), lr=area_params.lr,
-        milestones=area_params.milestones, delta=area_params.delta, crop_hw=area_params.crop,
-    )
+    schedule = AreaSchedule.from_params(area_params, len(pairs))
     out_dir = RUNS / "area_net"
     resume = resume_path(out_dir, params_hash(area_params), params_hash(params.area_model),
-                         file_checksum(PRETRAINED), params.common.seed)
+                         file_checksum(PRETRAINED_MODEL), params.common.seed)
     result = train_area_net(
-        stereo, area, stereo_dataset(pairs, area_params.crop, True, params.common.seed), schedule,
-        loop_options(params, area_params.batch_size, area_params.checkpoint_every),
+        stereo, area, stereo_dataset(pairs, area_params.crop, augment=True, seed=params.common.seed), schedule,
+        LoopOptions.from_params(params.common, area_params.batch_size, area_params.checkpoint_every),
         checkpoint=resume, live_dir=out_dir / "live",
     )
     save_checkpoint(out_dir / "model.pt", stereo=stereo.cpu(), area=area.cpu(),

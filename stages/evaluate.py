@@ -5,10 +5,11 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-from ucfnet.atomic import atomic_copy, atomic_directory
 from ucfnet.data.specs import spec_name
-from ucfnet.evaluation import EvaluationInputs, RoundInputs, SparsificationSettings, run_evaluation
-from ucfnet.runtime import DATA_ROOT, METRICS, RUNS, round_dir, run_stage, start_stage
+from ucfnet.evaluation.engine import EvaluationInputs, RoundInputs, SparsificationSettings, run_evaluation
+from ucfnet.io.atomic import atomic_copy, atomic_directory
+from ucfnet.runtime.paths import AREA_MODEL, DATA_ROOT, METRICS, RUNS, round_dir
+from ucfnet.runtime.stage import run_stage, start_stage
 
 REPORT_DIR = Path("docs") / "report"
 PLOTS_DIR = Path("plots")
@@ -22,7 +23,7 @@ def _copy_tree(source: Path, target: Path) -> None:
 def main() -> None:
     ctx = start_stage("evaluate")
     params = ctx.params
-    models = {"pretrained": RUNS / "area_net" / "model.pt"}
+    models = {"pretrained": AREA_MODEL}
     models.update({name: round_dir(name) / "model.pt" for name in params.round_names})
     inputs = EvaluationInputs(
         models=models,

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from ucfnet.checkpoints import file_checksum
 from ucfnet.config import params_hash
-from ucfnet.jsonio import write_json
-from ucfnet.labels import write_round_labels
-from ucfnet.runtime import METRICS, parse_round, round_dir, run_stage, start_stage, target_pairs
+from ucfnet.io.checksums import file_checksum
+from ucfnet.io.jsonio import write_json
+from ucfnet.pseudo_labels.store import write_round_labels
+from ucfnet.runtime.datasets import target_pairs
+from ucfnet.runtime.paths import METRICS, round_dir
+from ucfnet.runtime.stage import parse_round, run_stage, start_stage
 
 
 def main() -> None:

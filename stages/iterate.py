@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
-from ucfnet.atomic import atomic_copy
-from ucfnet.jsonio import write_json
-from ucfnet.ledger import RoundOutputs, build_ledger, ledger_summary, write_ledger
-from ucfnet.runtime import METRICS, RUNS, round_dir, run_stage, start_stage, target_pairs
+from ucfnet.io.atomic import atomic_copy
+from ucfnet.io.jsonio import write_json
+from ucfnet.pseudo_labels.ledger import RoundOutputs, build_ledger, ledger_summary, write_ledger
+from ucfnet.runtime.datasets import target_pairs
+from ucfnet.runtime.paths import METRICS, RUNS, round_dir
+from ucfnet.runtime.stage import run_stage, start_stage
 
 
 def main() -> None:

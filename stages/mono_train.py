@@ -8,31 +8,30 @@ from __future__ import annotations
 
 import logging
 
-from ucfnet.checkpoints import load_checkpoint, save_checkpoint
 from ucfnet.errors import DatasetError
-from ucfnet.jsonio import write_json
-from ucfnet.models import MonoDepthNet
-from ucfnet.mono_experiment import SUPERVISIONS, evaluate_mono, focal_baseline_metres, write_supervision_sets
-from ucfnet.runtime import METRICS, RUNS, dataset_pairs, loop_options, run_stage, start_stage
+from ucfnet.io.checkpoints import load_checkpoint, save_checkpoint
+from ucfnet.io.jsonio import write_json
+from ucfnet.models.mono import MonoDepthNet
+from ucfnet.mono.experiment import SUPERVISIONS, evaluate_mono, focal_baseline_metres, write_supervision_sets
+from ucfnet.runtime.datasets import dataset_pairs
+from ucfnet.runtime.paths import FINAL_MODEL, METRICS, RUNS
+from ucfnet.runtime.stage import run_stage, start_stage
 from ucfnet.training.mono import DepthTargets, train_mono
-from ucfnet.training.schedules import MonoSchedule, epochs_to_steps
+from ucfnet.training.schedules import LoopOptions, MonoSchedule
 from ucfnet.training.stereo import stereo_dataset
 
 log = logging.getLogger("ucfnet.stages.mono_train")
-
-MONO_DATASET = "synthetic-target"
-FINAL_MODEL = RUNS / "iterate" / "model.pt"
 
 
 def main() -> None:
     ctx = start_stage("mono_train")
     params, mono_params = ctx.params, ctx.params.mono
     final_round = params.rounds[params.final_round]
-    pairs = dataset_pairs(MONO_DATASET)
+    pairs = dataset_pairs(mono_params.dataset)
     train_pairs = [pair for pair in pairs if pair.split != "test"]
     test_pairs = [pair for pair in pairs if pair.split == "test"]
     if not test_pairs:
-        raise DatasetError(f"{MONO_DATASET}: no held-out pair; set prepare.target_test_pairs > 0")
+        raise DatasetError(f"mono.dataset {mono_params.dataset!r}: no held-out pair; set mono.test_pairs > 0")
     out_dir = RUNS / "mono"
     labels = write_supervision_sets(
         load_checkpoint(FINAL_MODEL, ctx.device), train_pairs, out_dir / "supervision",
@@ -51,13 +50,11 @@ def main() -> None:
             continue
         mono = MonoDepthNet(width=mono_params.width, max_depth=mono_params.max_depth)
         items = DepthTargets(
-            stereo_dataset(used, mono_params.crop, True, params.common.seed, label_paths), focal_baseline
+            stereo_dataset(used, mono_params.crop, augment=True, seed=params.common.seed, label_paths=label_paths),
+            focal_baseline,
         )
-        schedule = MonoSchedule(
-            steps=epochs_to_steps(mono_params.epochs, len(used), mono_params.batch_size), lr=mono_params.lr,
-            silog_lambda=mono_params.silog_lambda, crop_hw=mono_params.crop,
-        )
-        result = train_mono(mono, items, schedule, loop_options(params, mono_params.batch_size),
+        schedule = MonoSchedule.from_params(mono_params, len(used))
+        result = train_mono(mono, items, schedule, LoopOptions.from_params(params.common, mono_params.batch_size),
                             live_dir=out_dir / "live" / supervision)
         metrics = evaluate_mono(mono.to(ctx.device), test_pairs, focal_baseline, ctx.device, mono_params.max_depth)
         results[supervision] = {**metrics, "train_pairs": len(used), "steps": result.global_step}

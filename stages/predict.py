@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from ucfnet.checkpoints import load_checkpoint
-from ucfnet.inference import predict_pairs
-from ucfnet.jsonio import write_json
-from ucfnet.ledger import prediction_metrics
-from ucfnet.runtime import METRICS, parse_round, round_dir, run_stage, start_stage, target_pairs
+from ucfnet.inference.predictor import predict_pairs
+from ucfnet.io.checkpoints import load_checkpoint
+from ucfnet.io.jsonio import write_json
+from ucfnet.pseudo_labels.ledger import prediction_metrics
+from ucfnet.runtime.datasets import target_pairs
+from ucfnet.runtime.paths import METRICS, round_dir
+from ucfnet.runtime.stage import parse_round, run_stage, start_stage
 
 
 def main() -> None:

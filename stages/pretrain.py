@@ -2,21 +2,15 @@
 
 from __future__ import annotations
 
-from ucfnet.checkpoints import save_checkpoint
 from ucfnet.config import params_hash
-from ucfnet.jsonio import write_json
-from ucfnet.models import UCFNet
-from ucfnet.runtime import (
-    METRICS,
-    RUNS,
-    dataset_pairs,
-    finish_training,
-    loop_options,
-    resume_path,
-    run_stage,
-    start_stage,
-)
-from ucfnet.training.schedules import PretrainSchedule, epochs_to_steps
+from ucfnet.io.checkpoints import save_checkpoint
+from ucfnet.io.jsonio import write_json
+from ucfnet.models.stereo.network import UCFNet
+from ucfnet.runtime.datasets import dataset_pairs
+from ucfnet.runtime.paths import METRICS, RUNS
+from ucfnet.runtime.resume import finish_training, resume_path
+from ucfnet.runtime.stage import run_stage, start_stage
+from ucfnet.training.schedules import LoopOptions, PretrainSchedule
 from ucfnet.training.stereo import pretrain, stereo_dataset
 
 
@@ -28,22 +22,13 @@ def main() -> None:
         max_disp=model_params.max_disp, width=model_params.width, activation="relu",
         cascade_planes=model_params.cascade_planes, refinement=model_params.refinement,
     )
-    batch = train_params.batch_size
-
-    def steps(epochs: int) -> int:
-        return epochs_to_steps(epochs, len(pairs), batch) if epochs else 0
-
-    schedule = PretrainSchedule(
-        relu_steps=steps(train_params.relu_epochs), mish_steps=steps(train_params.mish_epochs),
-        refine_steps=steps(train_params.refine_epochs) if model_params.refinement else 0,
-        lr=train_params.lr, refine_lr=train_params.refine_lr, crop_hw=train_params.crop,
-        stage_weights=train_params.loss_weights,
-    )
+    schedule = PretrainSchedule.from_params(train_params, len(pairs), refinement=model_params.refinement)
     out_dir = RUNS / "pretrain"
     resume = resume_path(out_dir, params_hash(params.model), params_hash(train_params), params.common.seed)
     result = pretrain(
-        model, stereo_dataset(pairs, train_params.crop, True, params.common.seed), schedule,
-        loop_options(params, batch, train_params.checkpoint_every, train_params.num_workers),
+        model, stereo_dataset(pairs, train_params.crop, augment=True, seed=params.common.seed), schedule,
+        LoopOptions.from_params(params.common, train_params.batch_size, train_params.checkpoint_every,
+                                train_params.num_workers),
         checkpoint=resume, live_dir=out_dir / "live",
     )
     save_checkpoint(out_dir / "model.pt", stereo=model.cpu(), meta={"stage": "pretrain", "steps": result.global_step})

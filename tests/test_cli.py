@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from ucfnet.checkpoints import save_checkpoint
 from ucfnet.cli import main
 from ucfnet.data.formats import read_pfm, write_image, write_pfm
-from ucfnet.models import AreaUncertaintyNet, UCFNet
+from ucfnet.io.checkpoints import save_checkpoint
+from ucfnet.models.area.network import AreaUncertaintyNet
+from ucfnet.models.stereo.network import UCFNet
 
 
 @pytest.fixture(scope="module")

@@ -153,7 +153,7 @@ def _crash_after(monkeypatch: pytest.MonkeyPatch, name: str, calls_before_crash:
     ("_place", 1),               # crash after the second pair was placed
     ("append_manifest", 0),      # placed and recorded, inbox untouched
     ("_remove_from_inbox", 0),   # one pair's inbox files removed, the others left
-    ("_write_rows", 1),          # quarantine table written, files not yet moved
+    ("write_rows", 1),           # quarantine table written, files not yet moved
 ])
 def test_crash_then_rerun_loses_and_duplicates_nothing(
     paths: IngestPaths, monkeypatch: pytest.MonkeyPatch, step: str, calls: int,

@@ -11,7 +11,7 @@ from ucfnet.errors import UCFNetError
 
 
 def _infer(args: argparse.Namespace) -> None:
-    from ucfnet.inference import infer_to_directory
+    from ucfnet.inference.predictor import infer_to_directory
 
     written = infer_to_directory(args.checkpoint, args.left, args.right, args.out, device=args.device)
     for name, path in written.items():
@@ -19,7 +19,7 @@ def _infer(args: argparse.Namespace) -> None:
 
 
 def _evaluate(args: argparse.Namespace) -> None:
-    from ucfnet.evaluation import evaluate_checkpoint, format_metrics_table
+    from ucfnet.evaluation.scoring import evaluate_checkpoint, format_metrics_table
 
     result = evaluate_checkpoint(
         args.checkpoint, args.dataset, args.data_root, device=args.device, non_occluded=args.non_occluded

@@ -12,7 +12,7 @@ from functools import cache
 import cv2
 import numpy as np
 
-from ucfnet.atomic import atomic_write_bytes
+from ucfnet.io.atomic import atomic_write_bytes
 from ucfnet.metrics import valid_ground_truth
 
 DISPARITY_COLORMAP = "viridis"

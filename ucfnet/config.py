@@ -68,7 +68,6 @@ class SyntheticDomainParams(Section):
 class PrepareParams(Section):
     source: SyntheticDomainParams
     target: SyntheticDomainParams
-    target_test_pairs: NonNegativeInt = 0
 
 
 class ModelParams(Section):
@@ -110,7 +109,15 @@ class PretrainParams(Section):
         unknown = sorted(set(value) - set(STAGE_NAMES))
         if unknown:
             raise ValueError(f"unknown stage(s) {unknown}; expected some of {list(STAGE_NAMES)}")
+        if not value:
+            raise ValueError(f"expected a weight for at least one of {list(STAGE_NAMES)}")
         return value
+
+    @model_validator(mode="after")
+    def _some_training(self) -> PretrainParams:
+        if self.relu_epochs + self.mish_epochs + self.refine_epochs == 0:
+            raise ValueError("relu_epochs + mish_epochs + refine_epochs must be positive")
+        return self
 
 
 class AreaNetParams(Section):
@@ -122,6 +129,13 @@ class AreaNetParams(Section):
     milestones: tuple[Fraction, ...] = (10 / 15, 12 / 15, 14 / 15)
     delta: PositiveFloat = 1.0
     checkpoint_every: PositiveInt = 200
+
+    @field_validator("milestones")
+    @classmethod
+    def _increasing(cls, value: tuple[float, ...]) -> tuple[float, ...]:
+        if list(value) != sorted(value):
+            raise ValueError(f"milestones must increase (got {list(value)})")
+        return value
 
 
 class RoundParams(Section):
@@ -141,6 +155,8 @@ class RoundParams(Section):
     def _threshold_range(self) -> RoundParams:
         if self.filter == "area" and not self.threshold < 1:
             raise ValueError(f"an area threshold must lie in (0, 1) (got {self.threshold})")
+        if self.epochs + self.refine_epochs + self.area_epochs == 0:
+            raise ValueError("epochs + refine_epochs + area_epochs must be positive")
         return self
 
 
@@ -149,6 +165,8 @@ class IterateParams(Section):
 
 
 class MonoParams(Section):
+    dataset: str = "synthetic-target"  # trained on its pseudo-labels; needs calib.txt (focal, baseline)
+    test_pairs: NonNegativeInt = 10  # the dataset's last pairs, held out for the evaluation (need ground truth)
     width: PositiveFloat = 1.0
     max_depth: PositiveFloat = 80.0
     crop: CropSize = (256, 512)

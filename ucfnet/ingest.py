@@ -40,10 +40,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from ucfnet.atomic import atomic_path, atomic_write_text
 from ucfnet.data.pairs import TARGET_DOMAIN, make_pair
 from ucfnet.data.specs import IMAGE_SUFFIXES
 from ucfnet.errors import DatasetError, InputFileError
+from ucfnet.io.atomic import atomic_write_text
+from ucfnet.io.tables import write_rows
 
 SIDES = ("left", "right")
 JOURNAL_VERSION = 1
@@ -445,7 +446,7 @@ def append_manifest(paths: IngestPaths, pairs: Sequence[StagedPair]) -> None:
             "height": pair.height, "width": pair.width, "source_name": printable(pair.name),
             "ingested_at": now,
         })
-    _write_rows(paths.manifest, rows, INGESTED_SCHEMA)
+    write_rows(rows, INGESTED_SCHEMA, paths.manifest)
 
 
 def commit_pairs(paths: IngestPaths, accepted: Sequence[StagedPair]) -> list[IngestedPair]:
@@ -507,7 +508,7 @@ def quarantine(paths: IngestPaths, rejections: Sequence[Rejection]) -> list[Quar
             present.add(relative.as_posix())
             rows.append({"file": relative.as_posix(), "inbox_file": f"{rejection.side}/{printable(rejection.name)}",
                          "reason": rejection.reason, "time": now})
-    _write_rows(paths.rejected_table, rows, QUARANTINE_SCHEMA)
+    write_rows(rows, QUARANTINE_SCHEMA, paths.rejected_table)
     done = []
     for rejection, relative in moves:
         source = paths.inbox / rejection.side / rejection.name
@@ -539,11 +540,6 @@ def _read_rows(path: Path, schema: pa.Schema, what: str) -> list[dict[str, Any]]
         raise IngestError(f"{path}: columns {table.schema.names} do not match the {what} table"
                           f" (expected {schema.names})")
     return table.to_pylist()
-
-
-def _write_rows(path: Path, rows: list[dict[str, Any]], schema: pa.Schema) -> None:
-    with atomic_path(path, suffix=".parquet") as tmp:
-        pq.write_table(pa.Table.from_pylist(rows, schema=schema), tmp)
 
 
 def read_ingested(paths: IngestPaths) -> list[dict[str, Any]]:

@@ -19,7 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ucfnet.atomic import atomic_path, atomic_write_text
+from ucfnet.io.atomic import atomic_path, atomic_write_text
 from ucfnet.errors import InputFileError
 
 PathLike = str | os.PathLike[str]

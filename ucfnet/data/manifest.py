@@ -16,7 +16,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ucfnet.data.pairs import StereoPair
-from ucfnet.tables import read_table, write_table
+from ucfnet.io.tables import read_table, write_table
 from ucfnet.errors import InputFileError
 
 MANIFEST_SCHEMA = pa.schema([

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from skimage import data as skdata
 
-from ucfnet.atomic import atomic_directory
+from ucfnet.io.atomic import atomic_directory
 from ucfnet.data.formats import Calibration, write_calib, write_image, write_pfm
 
 SCENE_NAME = "motorcycle"

@@ -1,40 +1,74 @@
-"""The prepare step: write every built-in dataset and its manifest under ``data_root``.
+"""The engines of the ``prepare`` and ``manifests`` stages (the stages only call them).
 
-Outputs (each folder and file replaced atomically, so a killed prepare leaves the previous
-version or nothing, never a half-written one)::
+``prepare_builtin_datasets`` writes every built-in dataset; ``write_manifests`` resolves every
+dataset spec named in params into a Parquet manifest. Each folder and file is replaced atomically,
+so a killed run leaves the previous version or nothing, never a half-written one::
 
     data_root/synthetic/source/<scene>/…      synthetic-source (Middlebury layout)
     data_root/synthetic/target/<scene>/…      synthetic-target
     data_root/middlebury-motorcycle/motorcycle/…
-    data_root/manifests/<name>.parquet        one manifest a dataset
+    data_root/manifests/<name>.parquet        one manifest a dataset spec
 """
 
 from __future__ import annotations
 
-import os
+import dataclasses
+import logging
 from pathlib import Path
 
+from ucfnet.config import Params, PrepareParams, SyntheticDomainParams
 from ucfnet.data.manifest import write_manifest
 from ucfnet.data.motorcycle import prepare_motorcycle
-from ucfnet.data.specs import builtin_dir, manifest_path, scan_builtin_folder
-from ucfnet.data.synthetic import DEFAULT_SOURCE, DEFAULT_TARGET, SyntheticSpec, generate_from_spec
+from ucfnet.data.pairs import StereoPair
+from ucfnet.data.specs import builtin_dir, manifest_path, rejected_path, resolve_dataset, spec_name
+from ucfnet.data.synthetic import SyntheticSpec, generate_from_spec
+
+log = logging.getLogger("ucfnet.data.prepare")
 
 
-def prepare_builtin_datasets(
-    data_root: str | os.PathLike[str], source: SyntheticSpec = DEFAULT_SOURCE,
-    target: SyntheticSpec = DEFAULT_TARGET,
-) -> dict[str, Path]:
-    """Generate the synthetic source/target domains and the Motorcycle pair, then their manifests.
+def synthetic_spec(domain: SyntheticDomainParams) -> SyntheticSpec:
+    """The generator's spec of one synthetic domain, from its validated params section."""
+    return SyntheticSpec(
+        n_pairs=domain.n_pairs, height=domain.height, width=domain.width,
+        min_disparity=domain.min_disparity, max_disparity=domain.max_disparity,
+        seed=domain.seed, grayscale=domain.grayscale,
+    )
 
-    Returns ``{dataset name: manifest path}``.
-    """
-    data_root = Path(data_root)
-    generate_from_spec(builtin_dir("synthetic-source", data_root), "source", source)
-    generate_from_spec(builtin_dir("synthetic-target", data_root), "target", target)
+
+def prepare_builtin_datasets(prepare: PrepareParams, data_root: Path) -> None:
+    """Generate the synthetic source and target domains and write the real Middlebury motorcycle pair."""
+    for name, kind, domain in (("synthetic-source", "source", prepare.source),
+                               ("synthetic-target", "target", prepare.target)):
+        scenes = generate_from_spec(builtin_dir(name, data_root), kind, synthetic_spec(domain))
+        log.info("%s: %d pairs of %dx%d", name, len(scenes), domain.height, domain.width)
     prepare_motorcycle(builtin_dir("middlebury-motorcycle", data_root))
-    # Manifests come last and from the final folders, so they point at real paths; each is
-    # written atomically on its own, leaving other datasets' manifests in the folder alone.
-    return {
-        name: write_manifest(scan_builtin_folder(name, data_root), manifest_path(name, data_root))
-        for name in ("synthetic-source", "synthetic-target", "middlebury-motorcycle")
-    }
+
+
+def held_out_split(pairs: list[StereoPair], n_test: int) -> list[StereoPair]:
+    """Mark the last ``n_test`` pairs ``split="test"`` (at least one pair stays for training)."""
+    n_test = min(n_test, len(pairs) - 1)
+    return [dataclasses.replace(pair, split="test" if index >= len(pairs) - n_test else "train")
+            for index, pair in enumerate(pairs)]
+
+
+def manifest_specs(params: Params) -> list[str]:
+    """Every dataset spec params names, each once, in the order params names them."""
+    return list(dict.fromkeys([params.pretrain.dataset, params.area_net.dataset, *params.targets,
+                               *params.evaluate.targets, params.mono.dataset]))
+
+
+def write_manifests(params: Params, data_root: Path) -> dict[str, Path]:
+    """One manifest a dataset spec of params; the mono dataset's last ``mono.test_pairs`` are held out.
+
+    Returns ``{spec: manifest path}``.
+    """
+    written = {}
+    for spec in manifest_specs(params):
+        name = spec_name(spec)
+        pairs = resolve_dataset(spec, data_root, rejected_table=rejected_path(name, data_root))
+        if spec == params.mono.dataset and params.mono.test_pairs:
+            # held out from monocular training, for its evaluation
+            pairs = held_out_split(pairs, params.mono.test_pairs)
+        written[spec] = write_manifest(pairs, manifest_path(name, data_root))
+        log.info("%s: %d pairs → %s", spec, len(pairs), written[spec])
+    return written

@@ -1,6 +1,8 @@
 """A preview figure of the synthetic domains: left, right and colourised disparity per pair.
 
-    python -m ucfnet.data.preview docs/synthetic_samples.png [--rows 3]
+    python -m ucfnet.data.preview docs/synthetic_samples.png [--rows 3] [--params params.yaml]
+
+The domains are the ones ``prepare`` generates: their specs come from the params file.
 """
 
 from __future__ import annotations
@@ -11,12 +13,14 @@ import os
 
 from matplotlib.figure import Figure
 
-from ucfnet.atomic import atomic_write_bytes
-from ucfnet.data.synthetic import DEFAULT_SOURCE, DEFAULT_TARGET, SyntheticSpec, render_scene, scene_rng
+from ucfnet.io.atomic import atomic_write_bytes
+from ucfnet.config import load_params
+from ucfnet.data.prepare import synthetic_spec
+from ucfnet.data.synthetic import SyntheticSpec, render_scene, scene_rng
 
 
-def samples_figure(out_path: str | os.PathLike[str], rows: int = 3, source: SyntheticSpec = DEFAULT_SOURCE,
-                   target: SyntheticSpec = DEFAULT_TARGET) -> None:
+def samples_figure(out_path: str | os.PathLike[str], source: SyntheticSpec, target: SyntheticSpec,
+                   rows: int = 3) -> None:
     """Write a PNG grid: ``rows`` source then ``rows`` target pairs (left | right | disparity)."""
     domains = [("source", source)] * rows + [("target", target)] * rows
     # A bare Figure (no pyplot) needs no GUI backend and leaves no global state behind.
@@ -45,11 +49,13 @@ def samples_figure(out_path: str | os.PathLike[str], rows: int = 3, source: Synt
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description="Preview figure of the default synthetic domains")
+    parser = argparse.ArgumentParser(description="Preview figure of the synthetic domains of a params file")
     parser.add_argument("out", help="PNG path to write")
     parser.add_argument("--rows", type=int, default=3, help="pairs per domain")
+    parser.add_argument("--params", default="params.yaml", help="params file whose prepare section to draw")
     args = parser.parse_args()
-    samples_figure(args.out, rows=args.rows)
+    prepare = load_params(args.params).prepare
+    samples_figure(args.out, synthetic_spec(prepare.source), synthetic_spec(prepare.target), rows=args.rows)
 
 
 if __name__ == "__main__":

@@ -170,7 +170,7 @@ def scan_builtin_folder(name: str, data_root: Path, validate_gt: bool = True) ->
     if not folder.is_dir():
         raise DatasetError(
             f"built-in dataset {name!r} is not prepared: {folder} not found. Run the prepare stage"
-            " first (`dvc repro prepare`, or ucfnet.data.prepare.prepare_builtin_datasets)"
+            " first (`dvc repro prepare`)"
         )
     pairs = _scan_scenes(folder, name, require_gt=True)
     _check_unique(pairs, name)

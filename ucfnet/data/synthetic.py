@@ -35,7 +35,7 @@ import numpy as np
 from skimage import data as skdata
 from tqdm import tqdm
 
-from ucfnet.atomic import atomic_directory
+from ucfnet.io.atomic import atomic_directory
 from ucfnet.data.formats import Calibration, write_calib, write_image, write_occlusion_mask, write_pfm
 from ucfnet.errors import DatasetError
 
@@ -60,11 +60,6 @@ class SyntheticSpec:
     #: focal length in pixels written to calib.txt; None → the image width
     focal: float | None = None
     baseline_mm: float = 100.0
-
-
-#: defaults sized for the 30-minute CPU pipeline (the lead may tune them in params.yaml)
-DEFAULT_SOURCE = SyntheticSpec(n_pairs=160, height=192, width=384, min_disparity=1.0, max_disparity=64.0, seed=0)
-DEFAULT_TARGET = SyntheticSpec(n_pairs=40, height=192, width=384, min_disparity=4.0, max_disparity=48.0, seed=1)
 
 
 @dataclass(frozen=True)

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import torch
 import torch.distributed as dist
 
-from ucfnet.devices import resolve_device
 from ucfnet.errors import ConfigError
+from ucfnet.runtime.devices import resolve_device
 
 
 @dataclass(frozen=True)

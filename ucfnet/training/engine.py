@@ -33,9 +33,10 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 from torch.utils.data.dataloader import default_collate
 from tqdm import tqdm
 
-from ucfnet.checkpoints import read_checkpoint_payload, save_checkpoint
 from ucfnet.errors import CheckpointError, DatasetError, UCFNetError
-from ucfnet.training import distributed, seeding
+from ucfnet.io.checkpoints import read_checkpoint_payload, save_checkpoint
+from ucfnet.runtime import seeding
+from ucfnet.training import distributed
 from ucfnet.training.distributed import DistributedContext
 from ucfnet.training.live import TrainingLog
 from ucfnet.training.schedules import LoopOptions, lr_at

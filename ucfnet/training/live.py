@@ -13,7 +13,7 @@ import json
 from collections.abc import Mapping
 from pathlib import Path
 
-from ucfnet.atomic import atomic_write_text
+from ucfnet.io.atomic import atomic_write_text
 
 
 def _truncate_tsv(path: Path, keep_below: int) -> None:

@@ -10,9 +10,9 @@ import torch
 from torch import nn
 from torch.utils.data import Dataset
 
-from ucfnet.depth import disparity_to_depth
 from ucfnet.errors import DatasetError
 from ucfnet.losses.mono import silog_loss
+from ucfnet.mono.depth import disparity_to_depth
 from ucfnet.training.engine import LossFn, Phase, TrainResult, train
 from ucfnet.training.schedules import LoopOptions, MonoSchedule
 

@@ -1,57 +1,22 @@
-"""Typed schedules of every training stage, and the learning-rate milestones.
+"""Typed schedules of every training stage, built from their validated params sections.
 
-Lengths are in optimiser steps; ``epochs_to_steps`` converts the paper's epochs for a given
-dataset size and global batch. Milestones are fractions of a phase's length, so the paper's
-"halve after epochs 10, 12, 14 of 15" scales to any run length.
+The params schema (:mod:`ucfnet.config`) is the one home of every default and every range check;
+a schedule only turns a section into optimiser steps. Lengths are in steps: ``epochs_to_steps``
+converts the paper's epochs for a given dataset size and global batch. Milestones are fractions of
+a phase's length, so the paper's "halve after epochs 10, 12, 14 of 15" scales to any run length.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from types import MappingProxyType
+from dataclasses import dataclass
 
+from ucfnet.config import AreaNetParams, CommonParams, MonoParams, PretrainParams, RoundParams
 from ucfnet.errors import ConfigError
 
-#: The area-level network's decay points (paper: 15 epochs, halved after 10, 12 and 14).
-AREA_MILESTONES: tuple[float, ...] = (10 / 15, 12 / 15, 14 / 15)
-#: Cascade stage weights, coarse to fine (the CFNet code's 0.5 / 0.7 / 1.0; the paper gives none).
-DEFAULT_STAGE_WEIGHTS: Mapping[str, float] = MappingProxyType({"stage3": 0.5, "stage2": 0.7, "stage1": 1.0})
-#: The refinement module alone is supervised on its own output.
-REFINED_WEIGHTS: Mapping[str, float] = MappingProxyType({"refined": 1.0})
-STAGE_NAMES = ("stage3", "stage2", "stage1", "refined")
-
-
-def _check(condition: bool, name: str, expected: str, value: object) -> None:
-    if not condition:
-        raise ConfigError(f"training schedule: {name} must be {expected}, got {value!r}")
-
-
-def _check_lr(name: str, value: float) -> None:
-    _check(isinstance(value, (int, float)) and math.isfinite(value) and value > 0, name, "a positive number",
-           value)
-
-
-def _check_steps(name: str, value: int, allow_zero: bool = True) -> None:
-    low = 0 if allow_zero else 1
-    _check(isinstance(value, int) and not isinstance(value, bool) and value >= low, name,
-           f"an integer >= {low}", value)
-
-
-def _check_milestones(name: str, values: Sequence[float]) -> None:
-    ok = all(isinstance(v, (int, float)) and 0 < v < 1 for v in values) and list(values) == sorted(values)
-    _check(ok, name, "increasing fractions of the phase in (0, 1)", tuple(values))
-
-
-def _check_crop(crop_hw: Sequence[int]) -> None:
-    ok = len(crop_hw) == 2 and all(isinstance(v, int) and v > 0 for v in crop_hw)
-    _check(ok, "crop_hw", "two positive integers (height, width)", tuple(crop_hw))
-
-
-def _check_weights(name: str, weights: Mapping[str, float]) -> None:
-    ok = bool(weights) and all(k in STAGE_NAMES and float(v) >= 0 for k, v in weights.items())
-    _check(ok, name, f"a non-empty map from {STAGE_NAMES} to weights >= 0", dict(weights))
+#: the paper's learning-rate decay: "down-scaled by 2" at every milestone
+LR_DECAY = 0.5
 
 
 def milestone_steps(total_steps: int, milestones: Sequence[float]) -> list[int]:
@@ -60,7 +25,7 @@ def milestone_steps(total_steps: int, milestones: Sequence[float]) -> list[int]:
 
 
 def lr_at(step: int, base_lr: float, total_steps: int, milestones: Sequence[float] = (),
-          gamma: float = 0.5) -> float:
+          gamma: float = LR_DECAY) -> float:
     """Learning rate of the ``step``-th step (0-based) of a phase: ``base_lr · gamma^k``.
 
     ``k`` counts the milestones already passed. A pure function of the step, so a resumed run
@@ -79,6 +44,10 @@ def epochs_to_steps(epochs: float, n_items: int, global_batch: int) -> int:
     return math.ceil(epochs * n_items / global_batch)
 
 
+def _steps(epochs: int, n_items: int, batch_size: int) -> int:
+    return epochs_to_steps(epochs, n_items, batch_size) if epochs else 0
+
+
 @dataclass(frozen=True)
 class LoopOptions:
     """How to run a training loop (independent of which stage it trains).
@@ -95,11 +64,12 @@ class LoopOptions:
     deterministic: bool = True
     progress: bool = True
 
-    def __post_init__(self) -> None:
-        _check(isinstance(self.seed, int) and self.seed >= 0, "seed", "an integer >= 0", self.seed)
-        _check_steps("batch_size", self.batch_size, allow_zero=False)
-        _check_steps("checkpoint_every", self.checkpoint_every, allow_zero=False)
-        _check_steps("num_workers", self.num_workers)
+    @classmethod
+    def from_params(cls, common: CommonParams, batch_size: int, checkpoint_every: int = 100,
+                    num_workers: int = 0) -> LoopOptions:
+        """The training-loop options of a stage from the common params."""
+        return cls(seed=common.seed, batch_size=batch_size, device=common.device, amp=common.mixed_precision,
+                   checkpoint_every=checkpoint_every, num_workers=num_workers)
 
 
 @dataclass(frozen=True)
@@ -113,25 +83,20 @@ class PretrainSchedule:
     relu_steps: int
     mish_steps: int
     refine_steps: int
-    lr: float = 1e-3
-    refine_lr: float = 1e-4
+    lr: float
+    refine_lr: float
+    stage_weights: Mapping[str, float]
     milestones: tuple[float, ...] = ()
-    gamma: float = 0.5
-    crop_hw: tuple[int, int] = (256, 512)
-    augment: bool = True
-    stage_weights: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_STAGE_WEIGHTS))
+    gamma: float = LR_DECAY
 
-    def __post_init__(self) -> None:
-        for name in ("relu_steps", "mish_steps", "refine_steps"):
-            _check_steps(name, getattr(self, name))
-        _check(self.relu_steps + self.mish_steps + self.refine_steps > 0, "relu_steps + mish_steps + "
-               "refine_steps", "positive", self.relu_steps + self.mish_steps + self.refine_steps)
-        _check_lr("lr", self.lr)
-        _check_lr("refine_lr", self.refine_lr)
-        _check_milestones("milestones", self.milestones)
-        _check(0 < self.gamma <= 1, "gamma", "in (0, 1]", self.gamma)
-        _check_crop(self.crop_hw)
-        _check_weights("stage_weights", self.stage_weights)
+    @classmethod
+    def from_params(cls, section: PretrainParams, n_items: int, *, refinement: bool) -> PretrainSchedule:
+        return cls(
+            relu_steps=_steps(section.relu_epochs, n_items, section.batch_size),
+            mish_steps=_steps(section.mish_epochs, n_items, section.batch_size),
+            refine_steps=_steps(section.refine_epochs, n_items, section.batch_size) if refinement else 0,
+            lr=section.lr, refine_lr=section.refine_lr, stage_weights=dict(section.loss_weights),
+        )
 
 
 @dataclass(frozen=True)
@@ -139,20 +104,15 @@ class AreaSchedule:
     """The area-level network alone, stereo network frozen (paper: 15 epochs, lr 1e-3, halved at 10/12/14)."""
 
     steps: int
-    lr: float = 1e-3
-    milestones: tuple[float, ...] = AREA_MILESTONES
-    gamma: float = 0.5
-    delta: float = 1.0
-    crop_hw: tuple[int, int] = (256, 512)
-    augment: bool = True
+    lr: float
+    milestones: tuple[float, ...]
+    delta: float
+    gamma: float = LR_DECAY
 
-    def __post_init__(self) -> None:
-        _check_steps("steps", self.steps, allow_zero=False)
-        _check_lr("lr", self.lr)
-        _check_milestones("milestones", self.milestones)
-        _check(0 < self.gamma <= 1, "gamma", "in (0, 1]", self.gamma)
-        _check(self.delta > 0, "delta", "positive (pixels)", self.delta)
-        _check_crop(self.crop_hw)
+    @classmethod
+    def from_params(cls, section: AreaNetParams, n_items: int) -> AreaSchedule:
+        return cls(steps=epochs_to_steps(section.epochs, n_items, section.batch_size), lr=section.lr,
+                   milestones=tuple(section.milestones), delta=section.delta)
 
 
 @dataclass(frozen=True)
@@ -166,28 +126,24 @@ class AdaptSchedule:
     trunk_steps: int
     refine_steps: int
     area_steps: int
-    trunk_lr: float = 1e-3
-    refine_lr: float = 1e-4
-    area_lr: float = 1e-3
-    area_milestones: tuple[float, ...] = AREA_MILESTONES
-    gamma: float = 0.5
-    delta: float = 1.0
-    crop_hw: tuple[int, int] = (256, 512)
-    augment: bool = True
-    stage_weights: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_STAGE_WEIGHTS))
+    trunk_lr: float
+    refine_lr: float
+    area_lr: float
+    area_milestones: tuple[float, ...]
+    delta: float
+    stage_weights: Mapping[str, float]
+    gamma: float = LR_DECAY
 
-    def __post_init__(self) -> None:
-        for name in ("trunk_steps", "refine_steps", "area_steps"):
-            _check_steps(name, getattr(self, name))
-        _check(self.trunk_steps + self.refine_steps + self.area_steps > 0, "trunk_steps + refine_steps + "
-               "area_steps", "positive", self.trunk_steps + self.refine_steps + self.area_steps)
-        for name in ("trunk_lr", "refine_lr", "area_lr"):
-            _check_lr(name, getattr(self, name))
-        _check_milestones("area_milestones", self.area_milestones)
-        _check(0 < self.gamma <= 1, "gamma", "in (0, 1]", self.gamma)
-        _check(self.delta > 0, "delta", "positive (pixels)", self.delta)
-        _check_crop(self.crop_hw)
-        _check_weights("stage_weights", self.stage_weights)
+    @classmethod
+    def from_params(cls, section: RoundParams, n_items: int, *, area_net: AreaNetParams,
+                    stage_weights: Mapping[str, float], refinement: bool, has_area: bool) -> AdaptSchedule:
+        return cls(
+            trunk_steps=_steps(section.epochs, n_items, section.batch_size),
+            refine_steps=_steps(section.refine_epochs, n_items, section.batch_size) if refinement else 0,
+            area_steps=_steps(section.area_epochs, n_items, section.batch_size) if has_area else 0,
+            trunk_lr=section.lr, refine_lr=section.refine_lr, area_lr=section.area_lr,
+            area_milestones=tuple(area_net.milestones), delta=area_net.delta, stage_weights=dict(stage_weights),
+        )
 
 
 @dataclass(frozen=True)
@@ -195,17 +151,12 @@ class MonoSchedule:
     """Monocular depth training with the SILog loss (λ = 0.85) on depth targets."""
 
     steps: int
-    lr: float = 1e-4
+    lr: float
+    silog_lambda: float
     milestones: tuple[float, ...] = ()
-    gamma: float = 0.5
-    silog_lambda: float = 0.85
-    crop_hw: tuple[int, int] = (256, 512)
-    augment: bool = True
+    gamma: float = LR_DECAY
 
-    def __post_init__(self) -> None:
-        _check_steps("steps", self.steps, allow_zero=False)
-        _check_lr("lr", self.lr)
-        _check_milestones("milestones", self.milestones)
-        _check(0 < self.gamma <= 1, "gamma", "in (0, 1]", self.gamma)
-        _check(0 <= self.silog_lambda <= 1, "silog_lambda", "in [0, 1]", self.silog_lambda)
-        _check_crop(self.crop_hw)
+    @classmethod
+    def from_params(cls, section: MonoParams, n_items: int) -> MonoSchedule:
+        return cls(steps=epochs_to_steps(section.epochs, n_items, section.batch_size), lr=section.lr,
+                   silog_lambda=section.silog_lambda)

@@ -19,27 +19,32 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import torch
 from torch import nn
 from torch.utils.data import Dataset
 
-from ucfnet.data import StereoPair, StereoTrainDataset
+from ucfnet.data.pairs import StereoPair
+from ucfnet.data.torch_datasets import StereoTrainDataset
 from ucfnet.errors import ConfigError, DatasetError
 from ucfnet.losses.stereo import stereo_loss
 from ucfnet.training.area import area_phase
 from ucfnet.training.engine import LossFn, Phase, TrainResult, train
-from ucfnet.training.schedules import REFINED_WEIGHTS, AdaptSchedule, LoopOptions, PretrainSchedule
+from ucfnet.training.schedules import AdaptSchedule, LoopOptions, PretrainSchedule
+
+#: the refinement module alone is supervised on its own output
+REFINED_WEIGHTS: Mapping[str, float] = MappingProxyType({"refined": 1.0})
 
 
-def stereo_dataset(pairs: Sequence[StereoPair], crop_hw: tuple[int, int], augment: bool, seed: int,
+def stereo_dataset(pairs: Sequence[StereoPair], crop_hw: tuple[int, int], *, augment: bool, seed: int,
                    label_paths: Mapping[str, Path] | None = None) -> StereoTrainDataset:
     """The training items of a stage: random crops, the paper's augmentation, GT or pseudo-labels."""
     if label_paths is not None and not pairs:
         raise DatasetError("adaptation: no pair has a usable pseudo-label (every label was empty or "
                            "missing); expected at least one labelled pair")
-    return StereoTrainDataset(pairs, crop_hw, augment, seed, label_paths)
+    return StereoTrainDataset(pairs, crop_hw, augment=augment, seed=seed, label_paths=label_paths)
 
 
 def stage_loss(weights: Mapping[str, float], max_disp: int) -> LossFn:

@@ -1,0 +1,157 @@
+"""The ingest flow under Prefect's test harness: mixed inbox, idempotency, crash and rerun,
+and the pipeline it starts on a throwaway DVC project whose stage depends on data/ingested."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+from prefect.artifacts import Artifact
+from prefect.client.schemas.schedules import CronSchedule
+from prefect.flows import load_flow_from_entrypoint
+
+from flows.ingest import SUMMARY_KEY, ingest_flow
+from flows.serve import build_deployments, parse_args
+from ucfnet import ingest
+from ucfnet.data.pairs import pair_id_for
+
+OLD = time.time() - 7200
+PY = sys.executable
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _png(path: Path, seed: int, hw: tuple[int, int] = (6, 8)) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), np.random.default_rng(seed).integers(0, 255, (*hw, 3), dtype=np.uint8))
+    os.utime(path, (OLD, OLD))
+    return path
+
+
+def _inbox(root: Path) -> dict[str, str]:
+    """Two good pairs, a corrupt image, a size mismatch, a duplicate, a bad name; name → id."""
+    inbox = root / "data" / "inbox"
+    ids = {}
+    for k in range(2):
+        left, right = _png(inbox / "left" / f"cam{k}.png", k), _png(inbox / "right" / f"cam{k}.png", 100 + k)
+        ids[f"cam{k}.png"] = pair_id_for(left, right)
+    (inbox / "left" / "corrupt.png").write_bytes(b"\x89PNG broken")
+    os.utime(inbox / "left" / "corrupt.png", (OLD, OLD))
+    _png(inbox / "right" / "corrupt.png", 7)
+    _png(inbox / "left" / "wide.png", 8)
+    _png(inbox / "right" / "wide.png", 9, hw=(6, 10))
+    for side, seed in (("left", 0), ("right", 100)):
+        _png(inbox / side / "zz_dup.png", seed)  # the same content as cam0
+        _png(inbox / side / "a..b.png", seed + 50)
+    return ids
+
+
+def _files(folder: Path) -> list[str]:
+    return sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file())
+
+
+def test_mixed_inbox_then_idempotent(prefect_server, tmp_path: Path) -> None:
+    ids = _inbox(tmp_path)
+    state = ingest_flow(root=str(tmp_path), min_age_seconds=0, run_pipeline=False, return_state=True)
+    summary = state.result()
+    assert sorted(summary["pair_ids"]) == sorted(ids.values())
+    assert summary["quarantined"] == 8 and summary["waiting"] == 0
+    target = tmp_path / "data" / "ingested"
+    assert _files(target) == sorted(
+        ["manifest.parquet", *(f"left/{i}.png" for i in ids.values()), *(f"right/{i}.png" for i in ids.values())]
+    )
+    paths = ingest.IngestPaths.under(tmp_path)
+    reasons = {r["inbox_file"]: r["reason"] for r in ingest.read_quarantined(paths)}
+    assert "corrupt" in reasons["left/corrupt.png"]
+    assert "differs" in reasons["right/wide.png"]
+    assert "duplicate" in reasons["left/zz_dup.png"]
+    assert "'..'" in reasons["left/a..b.png"]
+    assert _files(tmp_path / "data" / "inbox") == []
+    artifact = Artifact.get(SUMMARY_KEY)
+    assert artifact.flow_run_id == state.state_details.flow_run_id and ids["cam1.png"] in artifact.data
+
+    manifest = (target / "manifest.parquet").read_bytes()
+    again = ingest_flow(root=str(tmp_path), min_age_seconds=0, run_pipeline=False)
+    assert again["accepted"] == 0 and again["quarantined"] == 0
+    assert (target / "manifest.parquet").read_bytes() == manifest
+
+
+def test_crash_after_copy_then_rerun(prefect_server, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    ids = _inbox(tmp_path)
+
+    def crash(*args, **kwargs):
+        raise RuntimeError("killed between the copy and the manifest")
+
+    with monkeypatch.context() as patch:
+        patch.setattr(ingest, "append_manifest", crash)
+        state = ingest_flow(root=str(tmp_path), min_age_seconds=0, run_pipeline=False, return_state=True)
+    assert state.is_failed()
+    target = tmp_path / "data" / "ingested"
+    assert len(list((target / "left").iterdir())) == 2 and not (target / "manifest.parquet").exists()
+
+    summary = ingest_flow(root=str(tmp_path), min_age_seconds=0, run_pipeline=False)
+    assert sorted(summary["pair_ids"]) == sorted(ids.values()) and summary["recovered"] == 2
+    rows = ingest.read_ingested(ingest.IngestPaths.under(tmp_path))
+    assert sorted(r["pair_id"] for r in rows) == sorted(ids.values())  # none lost, none twice
+    assert len(list((target / "left").iterdir())) == 2
+    assert _files(tmp_path / "data" / "inbox") == []
+    reasons = [r["reason"] for r in ingest.read_quarantined(ingest.IngestPaths.under(tmp_path))]
+    assert sum("duplicate" in r for r in reasons) == 2  # only the real duplicate, both sides
+
+
+def test_new_pairs_start_the_pipeline(prefect_server, tmp_path: Path) -> None:
+    # Like the real project: `manifests` rescans the data but does not list data/ingested as a
+    # dependency, so the ingest forces it; `adapt` re-runs only because its output changed.
+    env = {**os.environ, "DVC_NO_ANALYTICS": "1"}
+    subprocess.run(["git", "init", "-q"], cwd=tmp_path, check=True, env=env)
+    subprocess.run([PY, "-m", "dvc", "init", "-q"], cwd=tmp_path, check=True, env=env)
+    (tmp_path / "step.py").write_text(
+        "import pathlib, sys\n"
+        "name = sys.argv[1]\n"
+        "open('ran.log', 'a').write(name + '\\n')\n"
+        "if name == 'manifests':\n"
+        "    n = len(list(pathlib.Path('data/ingested/left').iterdir()))\n"
+        "    pathlib.Path('count.txt').write_text(str(n))\n"
+        "else:\n"
+        "    pathlib.Path('adapted.txt').write_text(pathlib.Path('count.txt').read_text())\n"
+    )
+    (tmp_path / "dvc.yaml").write_text(
+        f"stages:\n  manifests:\n    cmd: {PY} step.py manifests\n    outs:\n      - count.txt\n"
+        f"  adapt:\n    cmd: {PY} step.py adapt\n    deps:\n      - count.txt\n"
+        "    outs:\n      - adapted.txt\n"
+    )
+    _inbox(tmp_path)
+    ingest_flow(root=str(tmp_path), min_age_seconds=0, stage_retries=0)
+    assert (tmp_path / "adapted.txt").read_text() == "2"
+    _png(tmp_path / "data" / "inbox" / "left" / "new.png", 300)
+    _png(tmp_path / "data" / "inbox" / "right" / "new.png", 301)
+    summary = ingest_flow(root=str(tmp_path), min_age_seconds=0, stage_retries=0)
+    assert summary["accepted"] == 1 and (tmp_path / "adapted.txt").read_text() == "3"
+    summary = ingest_flow(root=str(tmp_path), min_age_seconds=0, stage_retries=0)
+    assert summary["accepted"] == 0  # nothing new: no pipeline run
+    assert (tmp_path / "ran.log").read_text().split() == ["manifests", "adapt"] * 2
+
+
+def test_schedule_in_serve_and_prefect_yaml() -> None:
+    ingest_deployment, *on_demand = build_deployments(parse_args(["--cron", "0 * * * *", "--no-pipeline"]))
+    assert ingest_deployment.schedules[0].schedule.cron == "0 * * * *"
+    assert ingest_deployment.parameters["run_pipeline"] is False
+    assert all(not d.schedules for d in on_demand)
+    every_minute = build_deployments(parse_args(["--interval", "60"]))[0]
+    assert every_minute.schedules[0].schedule.interval.total_seconds() == 60
+
+    spec = yaml.safe_load((REPO / "prefect.yaml").read_text())
+    by_name = {d["name"]: d for d in spec["deployments"]}
+    ingest_spec = by_name["ucfnet-ingest"]
+    assert ingest_spec["entrypoint"] == "flows/ingest.py:ingest_flow"
+    CronSchedule(cron=ingest_spec["schedules"][0]["cron"])  # a valid cron string
+    for deployment in spec["deployments"]:
+        path, name = deployment["entrypoint"].split(":")
+        loaded = load_flow_from_entrypoint(str(REPO / path) + ":" + name)
+        assert set(deployment["parameters"]) <= set(loaded.parameters.properties)

@@ -1,0 +1,187 @@
+"""Prediction of one pair and of a pair list (the prediction store), `ucfnet infer`, colour maps."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import ClassVar
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch
+from torch import nn
+
+from ucfnet.colorize import colorize_disparity, colorize_error, colorize_uncertainty, write_png
+from ucfnet.data.formats import read_pfm, write_image
+from ucfnet.data.pairs import StereoPair
+from ucfnet.errors import InputFileError
+from ucfnet.inference.predictor import infer_to_directory, predict_pair, predict_pairs
+from ucfnet.inference.store import (
+    PREDICTION_SCHEMA,
+    PREDICTIONS_TABLE,
+    Prediction,
+    file_stem,
+    read_prediction,
+    read_prediction_table,
+)
+from ucfnet.io.checkpoints import Checkpoint, save_checkpoint
+from ucfnet.models.area.network import AreaUncertaintyNet
+from ucfnet.models.stereo.network import UCFNet
+
+MAX_DISP = 32
+
+
+class EncodedStereo(nn.Module):
+    """Reads its answer off the left image: disparity = 64·red, σ = 2·green."""
+
+    config: ClassVar[dict] = {}
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor) -> dict[str, torch.Tensor]:
+        disparity = left[:, 0] * 64
+        return {"disparity": disparity, "uncertainty": left[:, 1] * 2, "disparity_unrefined": disparity}
+
+
+class EncodedArea(nn.Module):
+    """Area probability = blue channel."""
+
+    config: ClassVar[dict] = {}
+
+    def probability(self, left: torch.Tensor, disparity: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+        return left[:, 2]
+
+
+def _image(seed: int, shape: tuple[int, int] = (20, 36)) -> np.ndarray:
+    return np.random.default_rng(seed).random((*shape, 3), dtype=np.float32)
+
+
+def _pair_files(tmp_path: Path, name: str, seed: int, shape: tuple[int, int] = (20, 36)) -> StereoPair:
+    left, right = tmp_path / f"{name}_l.png", tmp_path / f"{name}_r.png"
+    write_image(left, _image(seed, shape))
+    write_image(right, _image(seed + 1, shape))
+    return StereoPair(name, "test", "target", "train", left, right, None, None, *shape)
+
+
+def test_predict_pair_returns_float32_maps_from_the_networks():
+    left = _image(0)
+    checkpoint = Checkpoint(stereo=EncodedStereo(), area=EncodedArea())
+    prediction = predict_pair(checkpoint, left, _image(1), "cpu")
+    assert prediction.disparity.dtype == np.float32 and prediction.disparity.shape == (20, 36)
+    np.testing.assert_allclose(prediction.disparity, left[..., 0] * 64, rtol=1e-6)
+    np.testing.assert_allclose(prediction.sigma, left[..., 1] * 2, rtol=1e-6)
+    np.testing.assert_allclose(prediction.area, left[..., 2], rtol=1e-6)
+    assert predict_pair(Checkpoint(stereo=EncodedStereo()), left, _image(1)).area is None
+
+
+def test_predict_pair_restores_training_mode():
+    stereo = EncodedStereo().train()
+    predict_pair(Checkpoint(stereo=stereo), _image(0), _image(1))
+    assert stereo.training
+
+
+def test_predict_pair_rejects_mismatched_sizes_and_unscaled_images():
+    checkpoint = Checkpoint(stereo=EncodedStereo())
+    with pytest.raises(InputFileError, match=r"a\.png.*20x36.*b\.png.*20x30"):
+        predict_pair(checkpoint, _image(0), _image(1, (20, 30)), names=("a.png", "b.png"))
+    with pytest.raises(InputFileError, match=r"\[0, 1\]"):
+        predict_pair(checkpoint, _image(0) * 255, _image(1) * 255)
+
+
+def test_predict_pair_with_the_real_tiny_networks():
+    stereo = UCFNet(max_disp=MAX_DISP, width=0.125)
+    area = AreaUncertaintyNet(width=0.125, disparity_scale=MAX_DISP)
+    prediction = predict_pair(Checkpoint(stereo=stereo, area=area), _image(0, (30, 70)), _image(1, (30, 70)))
+    assert prediction.disparity.shape == prediction.sigma.shape == prediction.area.shape == (30, 70)
+    assert np.all(prediction.sigma >= 0) and np.all((prediction.area > 0) & (prediction.area < 1))
+
+
+def test_predict_pairs_writes_the_store_and_reads_back(tmp_path):
+    pairs = [_pair_files(tmp_path, "p0", 0), _pair_files(tmp_path, "p1", 10)]
+    out = tmp_path / "predictions"
+    frame = predict_pairs(Checkpoint(stereo=EncodedStereo(), area=EncodedArea()), pairs, out, "cpu")
+    assert list(frame["pair_id"]) == ["p0", "p1"]
+    assert pq.read_schema(out / PREDICTIONS_TABLE).equals(PREDICTION_SCHEMA)
+    table = read_prediction_table(out)
+    assert list(table["npz"]) == ["p0.npz", "p1.npz"]
+    with np.load(out / "p0.npz") as archive:
+        assert archive["disparity"].dtype == np.float32 and archive["sigma"].dtype == np.float16
+        assert archive["area"].dtype == np.float16
+    stored = read_prediction(out / "p0.npz")
+    assert stored.sigma.dtype == np.float32
+    np.testing.assert_allclose(table.loc[0, "sigma_mean"], stored.sigma.mean(), rtol=1e-3)
+    assert table.loc[0, "height"] == 20 and table.loc[0, "width"] == 36
+
+
+def test_predict_pairs_without_area_net_stores_no_area(tmp_path):
+    pairs = [_pair_files(tmp_path, "p0", 0)]
+    frame = predict_pairs(Checkpoint(stereo=EncodedStereo()), pairs, tmp_path / "out", "cpu")
+    assert frame["area_mean"].isna().all()
+    assert read_prediction(tmp_path / "out" / "p0.npz").area is None
+
+
+def test_a_failed_run_keeps_the_previous_store(tmp_path):
+    good = [_pair_files(tmp_path, "p0", 0)]
+    out = tmp_path / "predictions"
+    predict_pairs(Checkpoint(stereo=EncodedStereo()), good, out)
+    broken = StereoPair("p9", "test", "target", "train", tmp_path / "missing_l.png",
+                        tmp_path / "missing_r.png", None, None, 20, 36)
+    with pytest.raises(InputFileError, match=r"missing_l\.png"):
+        predict_pairs(Checkpoint(stereo=EncodedStereo()), [*good, broken], out)
+    assert sorted(p.name for p in out.iterdir()) == ["p0.npz", PREDICTIONS_TABLE]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".predictions")]
+
+
+def test_unsafe_pair_id_is_refused():
+    with pytest.raises(InputFileError, match="cannot name a file"):
+        file_stem("../escape")
+
+
+def test_read_prediction_reports_missing_arrays(tmp_path):
+    np.savez_compressed(tmp_path / "bad.npz", disparity=np.zeros((2, 2), np.float32))
+    with pytest.raises(InputFileError, match="sigma"):
+        read_prediction(tmp_path / "bad.npz")
+
+
+def test_infer_to_directory_writes_input_resolution_maps(tmp_path):
+    stereo = UCFNet(max_disp=MAX_DISP, width=0.125)
+    area = AreaUncertaintyNet(width=0.125, disparity_scale=MAX_DISP)
+    checkpoint = save_checkpoint(tmp_path / "model.pt", stereo=stereo, area=area)
+    pair = _pair_files(tmp_path, "x", 3, (27, 45))
+    written = infer_to_directory(checkpoint, pair.left, pair.right, tmp_path / "out", "cpu")
+    assert set(written) == {"disparity", "uncertainty_pixel", "uncertainty_area", "disparity_png"}
+    assert read_pfm(written["disparity"]).shape == (27, 45)
+    assert read_pfm(written["uncertainty_area"]).shape == (27, 45)
+    assert cv2.imread(str(written["disparity_png"])).shape == (27, 45, 3)
+
+    # a checkpoint without an area net must not leave the earlier area map behind
+    save_checkpoint(tmp_path / "stereo_only.pt", stereo=stereo)
+    written = infer_to_directory(tmp_path / "stereo_only.pt", pair.left, pair.right, tmp_path / "out", "cpu")
+    assert "uncertainty_area" not in written and not (tmp_path / "out" / "uncertainty_area.pfm").exists()
+
+
+def test_infer_names_both_files_when_sizes_differ(tmp_path):
+    save_checkpoint(tmp_path / "model.pt", stereo=UCFNet(max_disp=MAX_DISP, width=0.125))
+    left, right = tmp_path / "left.png", tmp_path / "right.png"
+    write_image(left, _image(0, (20, 36)))
+    write_image(right, _image(1, (20, 40)))
+    with pytest.raises(InputFileError, match=r"left\.png.*right\.png"):
+        infer_to_directory(tmp_path / "model.pt", left, right, tmp_path / "out", "cpu")
+    assert not (tmp_path / "out").exists()
+
+
+def test_colour_maps_mark_invalid_pixels_black_and_write_png(tmp_path):
+    disparity = np.array([[0.0, 10.0], [np.inf, 20.0]], dtype=np.float32)
+    image = colorize_disparity(disparity)
+    assert image.dtype == np.uint8 and image.shape == (2, 2, 3)
+    assert not image[0, 0].any() and not image[1, 0].any() and image[1, 1].any()
+    assert not np.array_equal(image[0, 1], image[1, 1])
+    error = colorize_error(disparity, np.array([[5.0, 0.0], [1.0, 20.0]], dtype=np.float32))
+    assert not error[0, 1].any() and error[0, 0].any()
+    sigma = colorize_uncertainty(np.array([[0.1, np.nan], [1.0, 3.0]], dtype=np.float32))
+    assert not sigma[0, 1].any() and sigma[0, 0].any()
+    write_png(tmp_path / "c.png", image)
+    np.testing.assert_array_equal(cv2.cvtColor(cv2.imread(str(tmp_path / "c.png")), cv2.COLOR_BGR2RGB), image)
+
+
+def test_prediction_shape_property():
+    assert Prediction(np.zeros((3, 4), np.float32), np.zeros((3, 4), np.float32)).shape == (3, 4)

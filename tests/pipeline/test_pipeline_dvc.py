@@ -1,0 +1,154 @@
+"""End to end: `dvc repro` of the whole pipeline on the tiny profile, in a throwaway copy of the repo.
+
+One module-scoped copy runs the full pipeline once; the tests then check caching, a targeted
+re-run after a threshold change, experiments and params diffs against it. Marked slow (about a
+few minutes on 2 cores); it is the test that proves the README's main command works.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = ROOT / "tests" / "fixtures" / "params_tiny.yaml"
+
+pytestmark = pytest.mark.slow
+
+ALL_STAGES = {
+    "prepare", "manifests", "pretrain", "area_net", "predict@r1", "filter@r1", "adapt@r1",
+    "predict@r2", "filter@r2", "adapt@r2", "iterate", "mono_train", "evaluate",
+}
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
+    env["DVC_NO_ANALYTICS"] = "1"
+    env["OMP_NUM_THREADS"] = "2"
+    env.setdefault("GIT_AUTHOR_NAME", "ucfnet tests")
+    env.setdefault("GIT_AUTHOR_EMAIL", "tests@ucfnet.invalid")
+    env.setdefault("GIT_COMMITTER_NAME", "ucfnet tests")
+    env.setdefault("GIT_COMMITTER_EMAIL", "tests@ucfnet.invalid")
+    return env
+
+
+def run(cmd: list[str], cwd: Path, check: bool = True) -> subprocess.CompletedProcess[str]:
+    result = subprocess.run(cmd, cwd=cwd, env=_env(), capture_output=True, text=True, timeout=1800)
+    if check and result.returncode != 0:
+        raise AssertionError(f"{' '.join(cmd)} failed ({result.returncode}):\n{result.stdout}\n{result.stderr}")
+    return result
+
+
+def ran_stages(output: str) -> set[str]:
+    """Stages `dvc repro` actually executed (it prints "Running stage 'NAME':")."""
+    return {line.split("'")[1] for line in output.splitlines() if line.startswith("Running stage '")}
+
+
+def _project_files() -> list[str]:
+    listed = subprocess.run(
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
+        cwd=ROOT, capture_output=True, text=True, check=True,
+    ).stdout.split("\n")
+    skip = ("docs/report/", "metrics/", "plots/", "dvc.lock")
+    return [name for name in listed if name and not name.startswith(skip) and (ROOT / name).is_file()]
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A git + DVC copy of the repository with the tiny profile as params.yaml."""
+    copy = tmp_path_factory.mktemp("ucfnet-repo")
+    for name in _project_files():
+        target = copy / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / name, target)
+    shutil.copy2(TINY, copy / "params.yaml")
+    run(["git", "init", "-q"], copy)
+    run(["git", "add", "-A"], copy)
+    run(["git", "commit", "-qm", "tiny profile"], copy)
+    return copy
+
+
+@pytest.fixture(scope="module")
+def first_repro(project: Path) -> subprocess.CompletedProcess[str]:
+    result = run(["dvc", "repro"], project)
+    run(["git", "add", "-A"], project)
+    run(["git", "commit", "-qm", "first repro"], project)
+    return result
+
+
+def test_fresh_repro_runs_every_stage(project: Path, first_repro: subprocess.CompletedProcess[str]) -> None:
+    assert ran_stages(first_repro.stdout) == ALL_STAGES
+    for path in ["runs/iterate/model.pt", "runs/iterate/ledger.parquet", "docs/report/report.md",
+                 "metrics/evaluate.json", "metrics/mono.json", "metrics/rounds/r2/labels.json"]:
+        assert (project / path).is_file(), path
+    shown = json.loads(run(["dvc", "metrics", "show", "--json"], project).stdout)
+    assert shown, "dvc metrics show listed nothing"
+
+
+def test_second_repro_runs_nothing(project: Path, first_repro: subprocess.CompletedProcess[str]) -> None:
+    again = run(["dvc", "repro"], project)
+    assert ran_stages(again.stdout) == set()
+
+
+def test_prefect_pipeline_flow_reruns_nothing_and_reports(
+    project: Path, first_repro: subprocess.CompletedProcess[str], prefect_server: None,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The Prefect pipeline flow on the real stage graph honours DVC's cache and attaches artifacts."""
+    from prefect.artifacts import Artifact
+
+    from flows.artifacts import IMAGES_KEY, METRICS_KEY, STAGES_KEY
+    from flows.pipeline import pipeline_flow
+
+    monkeypatch.setenv("PATH", _env()["PATH"])
+    rows = pipeline_flow(root=str(project), retries=0)
+    assert {row["stage"] for row in rows} == ALL_STAGES
+    assert all(row["status"] == "cached" for row in rows), rows
+    metrics = Artifact.get(METRICS_KEY)
+    assert metrics is not None and "metrics/evaluate.json" in metrics.data
+    assert Artifact.get(STAGES_KEY) is not None
+    images = Artifact.get(IMAGES_KEY)
+    assert images is not None and "data:image/png;base64," in images.data
+
+
+def test_threshold_change_reruns_round_two_onward(project: Path, first_repro: subprocess.CompletedProcess[str]) -> None:
+    params = yaml.safe_load((project / "params.yaml").read_text())
+    params["rounds"]["r2"]["threshold"] = 0.35
+    (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    diff = run(["dvc", "params", "diff"], project).stdout
+    assert "rounds.r2.threshold" in diff and "0.35" in diff
+    result = run(["dvc", "repro"], project)
+    assert ran_stages(result.stdout) == {"filter@r2", "adapt@r2", "iterate", "mono_train", "evaluate"}
+    run(["git", "checkout", "--", "params.yaml", "dvc.lock"], project)
+    run(["dvc", "checkout", "-q"], project, check=False)
+
+
+def test_experiments_are_listed(project: Path, first_repro: subprocess.CompletedProcess[str]) -> None:
+    run(["dvc", "exp", "run", "-S", "rounds.r2.threshold=0.3", "--name", "r2-t030"], project)
+    shown = run(["dvc", "exp", "show", "--no-pager", "--json"], project).stdout
+    assert "r2-t030" in shown
+    table = run(["dvc", "exp", "show", "--no-pager", "--md"], project).stdout
+    assert "rounds.r2.threshold" in table or "threshold" in table
+
+
+def test_bad_params_fail_before_work(project: Path, first_repro: subprocess.CompletedProcess[str]) -> None:
+    params = yaml.safe_load((project / "params.yaml").read_text())
+    params["model"]["max_disp"] = 100
+    (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    before = (project / "runs" / "pretrain" / "model.pt").stat().st_mtime_ns
+    result = run(["dvc", "repro", "pretrain"], project, check=False)
+    run(["git", "checkout", "--", "params.yaml"], project)
+    assert result.returncode != 0
+    assert "model.max_disp" in result.stdout + result.stderr
+    assert "multiple of 32" in result.stdout + result.stderr
+    # persist: true outs and atomic writes: the failed stage left the earlier model in place
+    assert (project / "runs" / "pretrain" / "model.pt").stat().st_mtime_ns == before
+

@@ -1,0 +1,207 @@
+"""The paper's training stages on tiny real networks and a tiny synthetic domain (CPU, seconds).
+
+Checks what is trained and what is frozen in every phase, the ReLU → Mish switch, the area-net
+target, adaptation on sparse pseudo-labels, the mono depth targets, and a resumed pre-training
+that matches an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from ucfnet.config import AreaNetParams, MonoParams, PretrainParams, RoundParams
+from ucfnet.data.formats import read_disparity, write_kitti_disparity
+from ucfnet.data.specs import resolve_dataset
+from ucfnet.data.synthetic import generate_synthetic_domain
+from ucfnet.errors import ConfigError, DatasetError
+from ucfnet.models.area.network import AreaUncertaintyNet
+from ucfnet.models.mono import MonoDepthNet
+from ucfnet.models.stereo.network import UCFNet
+from ucfnet.training.area import train_area_net
+from ucfnet.training.mono import DepthTargets, train_mono
+from ucfnet.training.schedules import AdaptSchedule, AreaSchedule, LoopOptions, MonoSchedule, PretrainSchedule
+from ucfnet.training.stereo import adapt, pretrain, stereo_dataset
+
+CROP = (32, 64)
+OPTIONS = LoopOptions(seed=0, batch_size=1, device="cpu", checkpoint_every=2, progress=False)
+
+# the schedules as the stages build them, from the params schema's defaults (the paper's values)
+PRETRAIN, AREA, ROUND, MONO = PretrainParams(), AreaNetParams(), RoundParams(input_model="unused"), MonoParams()
+
+
+def _pretrain_schedule(relu_steps: int, mish_steps: int, refine_steps: int) -> PretrainSchedule:
+    return PretrainSchedule(relu_steps, mish_steps, refine_steps, lr=PRETRAIN.lr, refine_lr=PRETRAIN.refine_lr,
+                            stage_weights=PRETRAIN.loss_weights)
+
+
+def _area_schedule(steps: int) -> AreaSchedule:
+    return AreaSchedule(steps, lr=AREA.lr, milestones=AREA.milestones, delta=AREA.delta)
+
+
+def _adapt_schedule(trunk_steps: int, refine_steps: int, area_steps: int) -> AdaptSchedule:
+    return AdaptSchedule(trunk_steps, refine_steps, area_steps, trunk_lr=ROUND.lr, refine_lr=ROUND.refine_lr,
+                         area_lr=ROUND.area_lr, area_milestones=AREA.milestones, delta=AREA.delta,
+                         stage_weights=PRETRAIN.loss_weights)
+
+
+def _mono_schedule(steps: int) -> MonoSchedule:
+    return MonoSchedule(steps, lr=MONO.lr, silog_lambda=MONO.silog_lambda)
+
+
+@pytest.fixture(scope="module")
+def pairs(tmp_path_factory: pytest.TempPathFactory) -> list:
+    root = tmp_path_factory.mktemp("synthetic")
+    generate_synthetic_domain(root / "source", "source", n_pairs=3, height=40, width=80, max_disparity=24.0,
+                              seed=0)
+    return resolve_dataset(f"middlebury:{root / 'source'}", root)
+
+
+def _stereo() -> UCFNet:
+    torch.manual_seed(0)
+    return UCFNet(max_disp=32, width=0.125)
+
+
+def _area() -> AreaUncertaintyNet:
+    torch.manual_seed(1)
+    return AreaUncertaintyNet(width=0.125, disparity_scale=32.0)
+
+
+def _snapshot(params) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in params]
+
+
+def _changed(before: list[torch.Tensor], params) -> bool:
+    return any(not torch.equal(b, p.detach()) for b, p in zip(before, params))
+
+
+def _same_state(a: nn.Module, b: nn.Module) -> bool:
+    return all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
+
+
+def test_pretrain_switches_activation_and_freezes_the_trunk_for_refinement(pairs: list, tmp_path: Path) -> None:
+    data = stereo_dataset(pairs, CROP, augment=True, seed=0)
+    model = _stereo()
+    seen: list[tuple[str, str]] = []
+    original = model.set_activation
+
+    def record(kind: str) -> None:
+        seen.append(("set", kind))
+        original(kind)
+
+    model.set_activation = record  # type: ignore[method-assign]
+    trunk_before = _snapshot(model.trunk_parameters())
+    schedule = _pretrain_schedule(1, 1, 0)
+    result = pretrain(model, data, schedule, OPTIONS, live_dir=tmp_path / "live")
+    assert [k for _, k in seen] == ["relu", "mish"] and model.config["activation"] == "mish"
+    assert result.global_step == 2 and all(np.isfinite(result.losses))
+    assert _changed(trunk_before, model.trunk_parameters())
+    assert (tmp_path / "live" / "plots" / "metrics" / "stage1.tsv").is_file()
+
+    trunk_state = {k: v.clone() for k, v in model.state_dict().items() if not k.startswith("refinement.")}
+    refine_before = _snapshot(model.refinement_parameters())
+    refine_only = _pretrain_schedule(0, 0, 2)
+    pretrain(model, data, refine_only, OPTIONS)
+    assert _changed(refine_before, model.refinement_parameters())
+    # trunk weights AND batch-norm statistics untouched while the refinement trains
+    after = model.state_dict()
+    assert all(torch.equal(v, after[k]) for k, v in trunk_state.items())
+
+
+def test_pretrain_resumes_to_the_same_weights(pairs: list, tmp_path: Path) -> None:
+    schedule = _pretrain_schedule(3, 2, 1)
+    reference = _stereo()
+    pretrain(reference, stereo_dataset(pairs, CROP, augment=True, seed=0), schedule, OPTIONS)
+
+    class SimulatedCrashError(Exception):
+        pass
+
+    class Interrupting(type(stereo_dataset(pairs, CROP, augment=True, seed=0))):
+        fetched = 0
+
+        def __getitem__(self, index: int):
+            Interrupting.fetched += 1
+            if Interrupting.fetched == 3:  # inside the ReLU phase, after the step-2 checkpoint
+                raise SimulatedCrashError
+            return super().__getitem__(index)
+
+    ckpt = tmp_path / "resume.pt"
+    with pytest.raises(SimulatedCrashError):
+        pretrain(_stereo(), Interrupting(pairs, CROP, True, 0), schedule, OPTIONS, checkpoint=ckpt)
+    fresh = _stereo()  # built with Mish by default; the checkpoint (ReLU phase) switches it back
+    result = pretrain(fresh, stereo_dataset(pairs, CROP, augment=True, seed=0), schedule, OPTIONS, checkpoint=ckpt)
+    assert result.resumed_from == 2 and result.global_step == 6
+    assert fresh.config == reference.config and _same_state(fresh, reference)
+
+
+def test_area_net_trains_alone_on_the_error_mask(pairs: list) -> None:
+    stereo, area = _stereo(), _area()
+    stereo_state = {k: v.clone() for k, v in stereo.state_dict().items()}
+    area_before = _snapshot(area.parameters())
+    schedule = _area_schedule(3)
+    result = train_area_net(stereo, area, stereo_dataset(pairs, CROP, augment=False, seed=0), schedule, OPTIONS)
+    assert result.global_step == 3 and all(np.isfinite(result.losses))
+    assert _changed(area_before, area.parameters())
+    assert all(torch.equal(v, stereo.state_dict()[k]) for k, v in stereo_state.items())
+
+
+def _labels(pairs: list, out: Path, keep_every: int = 3) -> dict[str, Path]:
+    """Sparse pseudo-labels: every ``keep_every``-th row of the ground truth, 0 elsewhere."""
+    paths = {}
+    for pair in pairs:
+        label = read_disparity(pair.disparity)
+        label[np.arange(label.shape[0]) % keep_every != 0] = 0
+        paths[pair.pair_id] = out / f"{pair.pair_id}.png"
+        write_kitti_disparity(paths[pair.pair_id], label)
+    return paths
+
+
+def test_adapt_trains_trunk_then_refinement_then_area(pairs: list, tmp_path: Path) -> None:
+    labels = _labels(pairs, tmp_path / "labels")
+    data = stereo_dataset(pairs, CROP, augment=True, seed=0, label_paths=labels)
+    model, area = _stereo(), _area()
+    model.eval()  # a pre-trained model arrives in eval mode; the engine switches modes per phase
+    refine_before, area_before = _snapshot(model.refinement_parameters()), _snapshot(area.parameters())
+    trunk_before = _snapshot(model.trunk_parameters())
+    schedule = _adapt_schedule(2, 0, 0)
+    adapt(model, area, data, schedule, OPTIONS)
+    assert _changed(trunk_before, model.trunk_parameters())
+    assert not _changed(refine_before, model.refinement_parameters())
+    assert not _changed(area_before, area.parameters())
+
+    trunk_before = _snapshot(model.trunk_parameters())
+    schedule = _adapt_schedule(0, 1, 2)
+    result = adapt(model, area, data, schedule, OPTIONS, checkpoint=tmp_path / "adapt.pt")
+    assert result.global_step == 3
+    assert _changed(refine_before, model.refinement_parameters()) and _changed(area_before, area.parameters())
+    assert not _changed(trunk_before, model.trunk_parameters())
+    saved = torch.load(tmp_path / "adapt.pt", weights_only=True)
+    assert saved["stereo"]["class"] == "UCFNet" and saved["area"]["class"] == "AreaUncertaintyNet"
+
+
+def test_adapt_rejects_empty_labels_and_a_missing_area_net(pairs: list) -> None:
+    with pytest.raises(DatasetError, match="pseudo-label"):
+        stereo_dataset([], CROP, augment=True, seed=0, label_paths={})
+    with pytest.raises(ConfigError, match="area"):
+        adapt(_stereo(), None, stereo_dataset(pairs, CROP, augment=True, seed=0),
+              _adapt_schedule(1, 0, 1), OPTIONS)
+
+
+def test_mono_trains_on_depth_from_disparity(pairs: list) -> None:
+    stereo_items = stereo_dataset(pairs, CROP, augment=False, seed=0)
+    focal_baseline = {p.pair_id: 80.0 * 0.1 for p in pairs}
+    items = DepthTargets(stereo_items, focal_baseline)
+    item, source = items[0], stereo_items[0]
+    valid = source["disparity"] > 0
+    torch.testing.assert_close(item["depth"][valid], 8.0 / source["disparity"][valid])
+    torch.manual_seed(2)
+    mono = MonoDepthNet(width=0.125, max_depth=10.0)
+    before = _snapshot(mono.parameters())
+    result = train_mono(mono, items, _mono_schedule(2), OPTIONS)
+    assert result.global_step == 2 and all(np.isfinite(result.losses)) and _changed(before, mono.parameters())
+    with pytest.raises(DatasetError, match="calibration"):
+        DepthTargets(stereo_items, {})[0]

@@ -1,0 +1,1 @@
+"""Run a checkpoint over stereo pairs (``predictor``) and keep the results (``store``)."""

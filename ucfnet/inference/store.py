@@ -1,0 +1,103 @@
+"""The prediction store of one round: one ``<pair_id>.npz`` a pair and ``predictions.parquet``.
+
+    <out_dir>/<pair_id>.npz        disparity float32, sigma float16, area float16 (with an area net)
+    <out_dir>/predictions.parquet  one row a pair (PREDICTION_SCHEMA)
+
+Written as a whole by :func:`ucfnet.inference.predictor.predict_pairs` through
+:func:`ucfnet.io.atomic.atomic_directory`, so a killed run leaves the previous store intact.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from ucfnet.errors import InputFileError
+
+PathLike = str | os.PathLike[str]
+
+PREDICTIONS_TABLE = "predictions.parquet"
+
+PREDICTION_SCHEMA = pa.schema([
+    pa.field("pair_id", pa.string(), nullable=False),
+    pa.field("npz", pa.string(), nullable=False),  # relative to the store folder
+    pa.field("height", pa.int32(), nullable=False),
+    pa.field("width", pa.int32(), nullable=False),
+    pa.field("sigma_mean", pa.float32(), nullable=False),
+    pa.field("sigma_median", pa.float32(), nullable=False),
+    pa.field("area_mean", pa.float32(), nullable=True),  # null without an area net
+    pa.field("seconds", pa.float64(), nullable=False),
+])
+
+# Pair ids become file names; content hashes always match this.
+_SAFE_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+
+
+@dataclass
+class Prediction:
+    """One pair's prediction at input resolution: disparity and σ in pixels, area probability in (0, 1)."""
+
+    disparity: np.ndarray
+    sigma: np.ndarray
+    area: np.ndarray | None = None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return tuple(self.disparity.shape)
+
+
+def file_stem(pair_id: str) -> str:
+    """The file name stem of a pair's outputs; a pair id that is not a safe file name is an error."""
+    if not _SAFE_ID.match(pair_id):
+        raise InputFileError(
+            f"pair id {pair_id!r} cannot name a file (expected letters, digits, '.', '_' or '-')"
+        )
+    return pair_id
+
+
+def save_prediction(path: Path, prediction: Prediction) -> None:
+    """Write one pair's ``<pair_id>.npz`` (σ and the area map as float16, as the store keeps them)."""
+    arrays = {"disparity": prediction.disparity.astype(np.float32), "sigma": prediction.sigma.astype(np.float16)}
+    if prediction.area is not None:
+        arrays["area"] = prediction.area.astype(np.float16)
+    np.savez_compressed(path, **arrays)
+
+
+def read_prediction(path: PathLike) -> Prediction:
+    """Read one ``<pair_id>.npz`` of a prediction store (arrays back as float32)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputFileError(f"{path}: file not found (expected a ucfnet prediction .npz)")
+    try:
+        with np.load(path) as archive:
+            arrays = {key: archive[key].astype(np.float32) for key in archive.files}
+    except (OSError, ValueError) as error:
+        raise InputFileError(f"{path}: unreadable ({error}); expected a ucfnet prediction .npz") from error
+    missing = {"disparity", "sigma"} - arrays.keys()
+    if missing:
+        raise InputFileError(f"{path}: missing array(s) {sorted(missing)} (expected disparity and sigma)")
+    shapes = {key: value.shape for key, value in arrays.items()}
+    if len(set(shapes.values())) != 1 or arrays["disparity"].ndim != 2:
+        raise InputFileError(f"{path}: arrays of shapes {shapes} (expected equal HxW maps)")
+    return Prediction(disparity=arrays["disparity"], sigma=arrays["sigma"], area=arrays.get("area"))
+
+
+def read_prediction_table(predictions_dir: PathLike) -> pd.DataFrame:
+    """Read and validate ``predictions.parquet`` of a prediction store."""
+    path = Path(predictions_dir) / PREDICTIONS_TABLE
+    if not path.is_file():
+        raise InputFileError(f"{path}: file not found (expected a prediction store written by predict_pairs)")
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowException, OSError) as error:
+        raise InputFileError(f"{path}: unreadable Parquet ({error})") from error
+    if not table.schema.equals(PREDICTION_SCHEMA):
+        raise InputFileError(f"{path}: schema {table.schema} differs from the prediction store schema")
+    return table.to_pandas()

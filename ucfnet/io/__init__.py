@@ -1,0 +1,1 @@
+"""Files on disk: atomic writes, strict JSON, Parquet with explicit schemas, checkpoints, checksums."""

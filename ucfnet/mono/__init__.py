@@ -1,0 +1,1 @@
+"""The monocular experiment: depth from disparity, supervision sets from pseudo-labels, Eigen metrics."""

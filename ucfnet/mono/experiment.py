@@ -1,0 +1,108 @@
+"""The paper's monocular experiment: a depth network trained on stereo pseudo-labels alone.
+
+Supervision sets for the comparison (same schedule for each, evaluated on held-out images):
+
+* ``pseudo_label`` — the final stereo model's area- (or pixel-) filtered labels (the paper's
+  "unsupervised" monocular result);
+* ``ground_truth`` — the target's ground-truth disparity (the supervised reference);
+* ``dense`` — the final model's dense, unfiltered predictions (what filtering is for).
+
+Disparity becomes depth by ``f·B / d`` with each pair's calibration (metres).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from ucfnet.data.formats import read_calib, read_disparity, read_image, write_kitti_disparity
+from ucfnet.data.pairs import StereoPair
+from ucfnet.errors import DatasetError
+from ucfnet.inference.predictor import predict_pair
+from ucfnet.inference.store import file_stem
+from ucfnet.io.atomic import atomic_directory
+from ucfnet.io.checkpoints import Checkpoint
+from ucfnet.mono.depth import EigenMetricsAccumulator, disparity_to_depth
+from ucfnet.pseudo_labels.filters import label_from_prediction
+
+PathLike = str | os.PathLike[str]
+
+SUPERVISIONS = ("pseudo_label", "ground_truth", "dense")
+
+_MILLIMETRES_PER_METRE = 1000.0
+
+
+def focal_baseline_metres(pairs: Sequence[StereoPair]) -> dict[str, float]:
+    """pair_id → f·B in pixel·metres, from each pair's Middlebury ``calib.txt``."""
+    result = {}
+    for pair in pairs:
+        if pair.calib is None:
+            raise DatasetError(
+                f"pair {pair.pair_id} ({pair.left}) has no calib.txt; monocular depth needs the focal "
+                "length and baseline (depth = f·B / d)"
+            )
+        calib = read_calib(pair.calib)
+        scale = 1.0 / _MILLIMETRES_PER_METRE if calib.baseline_units == "mm" else 1.0
+        result[pair.pair_id] = calib.focal * calib.baseline * scale
+    return result
+
+
+def write_supervision_sets(
+    checkpoint: Checkpoint,
+    pairs: Sequence[StereoPair],
+    out_dir: PathLike,
+    *,
+    method: str,
+    threshold: float,
+    device: torch.device,
+) -> dict[str, dict[str, Path]]:
+    """Predict every pair with ``checkpoint`` and write its filtered and dense disparities as KITTI PNGs.
+
+    Returns ``{"pseudo_label": {pair_id: png}, "dense": {pair_id: png}}``; pairs whose filtered
+    label is empty are left out of ``pseudo_label`` (they carry no supervision).
+    """
+    out_dir = Path(out_dir)
+    paths: dict[str, dict[str, Path]] = {"pseudo_label": {}, "dense": {}}
+    with atomic_directory(out_dir) as tmp:
+        for name in paths:
+            (tmp / name).mkdir()
+        for pair in tqdm(pairs, desc="mono supervision", unit="pair", disable=None):
+            prediction = predict_pair(checkpoint, read_image(pair.left), read_image(pair.right), device)
+            stem = f"{file_stem(pair.pair_id)}.png"
+            label = label_from_prediction(prediction, method, threshold)
+            dense = np.clip(prediction.disparity, 0, None)
+            write_kitti_disparity(tmp / "dense" / stem, dense)
+            paths["dense"][pair.pair_id] = out_dir / "dense" / stem
+            if (label > 0).any():
+                write_kitti_disparity(tmp / "pseudo_label" / stem, label)
+                paths["pseudo_label"][pair.pair_id] = out_dir / "pseudo_label" / stem
+    return paths
+
+
+@torch.inference_mode()
+def evaluate_mono(
+    mono: nn.Module,
+    pairs: Sequence[StereoPair],
+    focal_baseline: Mapping[str, float],
+    device: torch.device,
+    max_depth: float,
+) -> dict[str, float]:
+    """Image-averaged Eigen metrics of ``mono`` on ``pairs`` (ground-truth disparity → depth)."""
+    labelled = [pair for pair in pairs if pair.disparity is not None]
+    if not labelled:
+        raise DatasetError("monocular evaluation: no held-out pair has ground truth")
+    mono.eval()
+    accumulator = EigenMetricsAccumulator(max_depth=max_depth)
+    for pair in tqdm(labelled, desc="mono evaluate", unit="pair", disable=None):
+        image = torch.from_numpy(read_image(pair.left)).permute(2, 0, 1)[None].to(device)
+        pred = mono(image)[0].float().cpu().numpy()
+        disparity = read_disparity(pair.disparity)
+        gt = disparity_to_depth(disparity, focal_baseline[pair.pair_id], 1.0)
+        accumulator.add(pred, gt)
+    return accumulator.result()

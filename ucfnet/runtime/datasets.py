@@ -1,0 +1,29 @@
+"""The pairs a stage works on, read through the manifests the ``manifests`` stage wrote."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ucfnet.config import Params
+from ucfnet.data.manifest import read_manifest
+from ucfnet.data.pairs import StereoPair
+from ucfnet.data.specs import manifest_path, spec_name
+from ucfnet.errors import DatasetError
+from ucfnet.runtime.paths import DATA_ROOT
+
+
+def dataset_pairs(spec: str, data_root: Path = DATA_ROOT) -> list[StereoPair]:
+    """The pairs of a dataset spec, read through the manifest the ``manifests`` stage wrote."""
+    path = manifest_path(spec_name(spec), data_root)
+    if not path.is_file():
+        raise DatasetError(f"dataset {spec!r} has no manifest at {path}; run `dvc repro manifests` first")
+    return read_manifest(path)
+
+
+def target_pairs(params: Params, data_root: Path = DATA_ROOT) -> list[StereoPair]:
+    """Every adaptation target pair (``targets`` in params), each pair once."""
+    pairs: dict[str, StereoPair] = {}
+    for spec in params.targets:
+        for pair in dataset_pairs(spec, data_root):
+            pairs.setdefault(pair.pair_id, pair)
+    return list(pairs.values())

@@ -1,0 +1,72 @@
+"""What every stage does before its work: validate params, pin threads, seed, pick the device.
+
+Also the one place that turns a user-caused :class:`~ucfnet.errors.UCFNetError` into a single
+clear line on stderr and a non-zero exit, instead of a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from ucfnet.config import Params, load_params
+from ucfnet.errors import UCFNetError
+from ucfnet.runtime.allocator import keep_freed_memory
+from ucfnet.runtime.devices import resolve_device
+from ucfnet.runtime.paths import DATA_ROOT
+from ucfnet.runtime.seeding import seed_everything
+
+log = logging.getLogger("ucfnet")
+
+
+@dataclass(frozen=True)
+class StageContext:
+    """Validated params and the resolved runtime of one stage run."""
+
+    name: str
+    params: Params
+    device: torch.device
+    data_root: Path = DATA_ROOT
+
+
+def start_stage(name: str, params_path: str | Path = "params.yaml") -> StageContext:
+    """Validate params.yaml (before any work), then set the allocator, threads, seeds and the device."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    params = load_params(params_path)
+    keep_freed_memory()
+    if params.common.num_threads:
+        torch.set_num_threads(params.common.num_threads)
+    seed_everything(params.common.seed)
+    device = resolve_device(params.common.device)
+    log.info("stage %s on %s (%d threads)", name, device, torch.get_num_threads())
+    return StageContext(name=name, params=params, device=device)
+
+
+def run_stage(main: Callable[[], None]) -> None:
+    """Run a stage's ``main``; a user-caused error becomes one line on stderr and exit code 2."""
+    try:
+        main()
+    except UCFNetError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def parse_round(description: str | None) -> str:
+    """The ``--round rK`` argument of the per-round stages (predict, filter, adapt)."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--round", required=True, help="round name from params.yaml (r1, r2, …)")
+    return parser.parse_args().round
+
+
+
+
+
+
+
+
