@@ -5,8 +5,28 @@ stages:
     desc: Generate the synthetic source and target domains and write the real Middlebury pair.
     cmd: python -m stages.prepare
     deps:
+      - stages/__init__.py
       - stages/prepare.py
-      - ucfnet/data
+      - ucfnet/__init__.py
+      - ucfnet/config.py
+      - ucfnet/data/__init__.py
+      - ucfnet/data/formats.py
+      - ucfnet/data/manifest.py
+      - ucfnet/data/motorcycle.py
+      - ucfnet/data/pairs.py
+      - ucfnet/data/prepare.py
+      - ucfnet/data/specs.py
+      - ucfnet/data/synthetic.py
+      - ucfnet/errors.py
+      - ucfnet/io/__init__.py
+      - ucfnet/io/atomic.py
+      - ucfnet/io/tables.py
+      - ucfnet/runtime/__init__.py
+      - ucfnet/runtime/allocator.py
+      - ucfnet/runtime/devices.py
+      - ucfnet/runtime/paths.py
+      - ucfnet/runtime/seeding.py
+      - ucfnet/runtime/stage.py
     params:
       - prepare
     outs:
@@ -19,8 +39,28 @@ stages:
     desc: Resolve every dataset spec in params into a Parquet manifest.
     cmd: python -m stages.manifests
     deps:
+      - stages/__init__.py
       - stages/manifests.py
-      - ucfnet/data
+      - ucfnet/__init__.py
+      - ucfnet/config.py
+      - ucfnet/data/__init__.py
+      - ucfnet/data/formats.py
+      - ucfnet/data/manifest.py
+      - ucfnet/data/motorcycle.py
+      - ucfnet/data/pairs.py
+      - ucfnet/data/prepare.py
+      - ucfnet/data/specs.py
+      - ucfnet/data/synthetic.py
+      - ucfnet/errors.py
+      - ucfnet/io/__init__.py
+      - ucfnet/io/atomic.py
+      - ucfnet/io/tables.py
+      - ucfnet/runtime/__init__.py
+      - ucfnet/runtime/allocator.py
+      - ucfnet/runtime/devices.py
+      - ucfnet/runtime/paths.py
+      - ucfnet/runtime/seeding.py
+      - ucfnet/runtime/stage.py
       - data/synthetic
       - data/middlebury-motorcycle
       - data/ingested            # pairs the Prefect ingest flow accepted (add pairs:data/ingested to targets)
@@ -29,7 +69,8 @@ stages:
       - area_net.dataset
       - targets
       - evaluate.targets
-      - prepare.target_test_pairs
+      - mono.dataset
+      - mono.test_pairs
     outs:
       - data/manifests:
           persist: true
@@ -38,11 +79,35 @@ stages:
     desc: Train UCFNet on the source domain (switch training ReLU → Mish), then the refinement alone.
     cmd: python -m stages.pretrain
     deps:
+      - stages/__init__.py
       - stages/pretrain.py
+      - ucfnet/__init__.py
+      - ucfnet/config.py
+      - ucfnet/data/__init__.py
+      - ucfnet/data/augment.py
+      - ucfnet/data/formats.py
+      - ucfnet/data/manifest.py
+      - ucfnet/data/pairs.py
+      - ucfnet/data/specs.py
+      - ucfnet/data/torch_datasets.py
+      - ucfnet/errors.py
+      - ucfnet/io/__init__.py
+      - ucfnet/io/atomic.py
+      - ucfnet/io/checkpoints.py
+      - ucfnet/io/jsonio.py
+      - ucfnet/io/tables.py
+      - ucfnet/losses/__init__.py
+      - ucfnet/losses/area.py
+      - ucfnet/losses/stereo.py
       - ucfnet/models
-      - ucfnet/losses
-      - ucfnet/training
-      - ucfnet/data
+      - ucfnet/runtime
+      - ucfnet/training/__init__.py
+      - ucfnet/training/area.py
+      - ucfnet/training/distributed.py
+      - ucfnet/training/engine.py
+      - ucfnet/training/live.py
+      - ucfnet/training/schedules.py
+      - ucfnet/training/stereo.py
       - data/manifests
       - data/synthetic
     params:
@@ -62,11 +127,31 @@ stages:
     desc: Train the area-level uncertainty network with the stereo network frozen.
     cmd: python -m stages.area_net
     deps:
+      - stages/__init__.py
       - stages/area_net.py
+      - ucfnet/__init__.py
+      - ucfnet/config.py
+      - ucfnet/data/__init__.py
+      - ucfnet/data/augment.py
+      - ucfnet/data/formats.py
+      - ucfnet/data/manifest.py
+      - ucfnet/data/pairs.py
+      - ucfnet/data/specs.py
+      - ucfnet/data/torch_datasets.py
+      - ucfnet/errors.py
+      - ucfnet/io
+      - ucfnet/losses/__init__.py
+      - ucfnet/losses/area.py
+      - ucfnet/losses/stereo.py
       - ucfnet/models
-      - ucfnet/losses
-      - ucfnet/training
-      - ucfnet/data
+      - ucfnet/runtime
+      - ucfnet/training/__init__.py
+      - ucfnet/training/area.py
+      - ucfnet/training/distributed.py
+      - ucfnet/training/engine.py
+      - ucfnet/training/live.py
+      - ucfnet/training/schedules.py
+      - ucfnet/training/stereo.py
       - data/manifests
       - data/synthetic
       - runs/pretrain/model.pt
@@ -89,10 +174,33 @@ stages:
       desc: Dense disparity, pixel- and area-level uncertainty for every target pair.
       cmd: python -m stages.predict --round ${key}
       deps:
+        - stages/__init__.py
         - stages/predict.py
-        - ucfnet/inference.py
+        - ucfnet/__init__.py
+        - ucfnet/colorize.py
+        - ucfnet/config.py
+        - ucfnet/data/__init__.py
+        - ucfnet/data/formats.py
+        - ucfnet/data/manifest.py
+        - ucfnet/data/pairs.py
+        - ucfnet/data/specs.py
+        - ucfnet/errors.py
+        - ucfnet/inference
+        - ucfnet/io/__init__.py
+        - ucfnet/io/atomic.py
+        - ucfnet/io/checkpoints.py
+        - ucfnet/io/jsonio.py
+        - ucfnet/io/tables.py
+        - ucfnet/metrics.py
         - ucfnet/models
-        - ucfnet/data
+        - ucfnet/pseudo_labels
+        - ucfnet/runtime/__init__.py
+        - ucfnet/runtime/allocator.py
+        - ucfnet/runtime/datasets.py
+        - ucfnet/runtime/devices.py
+        - ucfnet/runtime/paths.py
+        - ucfnet/runtime/seeding.py
+        - ucfnet/runtime/stage.py
         - data/manifests
         - data/synthetic
         - data/middlebury-motorcycle
@@ -114,9 +222,34 @@ stages:
       desc: Keep the pixels the network is sure of; write pseudo-labels and their Parquet metadata.
       cmd: python -m stages.filter --round ${key}
       deps:
+        - stages/__init__.py
         - stages/filter.py
-        - ucfnet/labels.py
-        - ucfnet/data
+        - ucfnet/__init__.py
+        - ucfnet/config.py
+        - ucfnet/data/__init__.py
+        - ucfnet/data/formats.py
+        - ucfnet/data/manifest.py
+        - ucfnet/data/pairs.py
+        - ucfnet/data/specs.py
+        - ucfnet/errors.py
+        - ucfnet/inference/__init__.py
+        - ucfnet/inference/store.py
+        - ucfnet/io/__init__.py
+        - ucfnet/io/atomic.py
+        - ucfnet/io/checksums.py
+        - ucfnet/io/jsonio.py
+        - ucfnet/io/tables.py
+        - ucfnet/metrics.py
+        - ucfnet/pseudo_labels/__init__.py
+        - ucfnet/pseudo_labels/filters.py
+        - ucfnet/pseudo_labels/store.py
+        - ucfnet/runtime/__init__.py
+        - ucfnet/runtime/allocator.py
+        - ucfnet/runtime/datasets.py
+        - ucfnet/runtime/devices.py
+        - ucfnet/runtime/paths.py
+        - ucfnet/runtime/seeding.py
+        - ucfnet/runtime/stage.py
         - data/manifests
         - runs/rounds/${key}/predictions
       params:
@@ -135,11 +268,37 @@ stages:
       desc: Fine-tune trunk, then refinement, then the area net on the round's pseudo-labels.
       cmd: python -m stages.adapt --round ${key}
       deps:
+        - stages/__init__.py
         - stages/adapt.py
+        - ucfnet/__init__.py
+        - ucfnet/config.py
+        - ucfnet/data/__init__.py
+        - ucfnet/data/augment.py
+        - ucfnet/data/formats.py
+        - ucfnet/data/manifest.py
+        - ucfnet/data/pairs.py
+        - ucfnet/data/specs.py
+        - ucfnet/data/torch_datasets.py
+        - ucfnet/errors.py
+        - ucfnet/inference/__init__.py
+        - ucfnet/inference/store.py
+        - ucfnet/io
+        - ucfnet/losses/__init__.py
+        - ucfnet/losses/area.py
+        - ucfnet/losses/stereo.py
+        - ucfnet/metrics.py
         - ucfnet/models
-        - ucfnet/losses
-        - ucfnet/training
-        - ucfnet/data
+        - ucfnet/pseudo_labels/__init__.py
+        - ucfnet/pseudo_labels/filters.py
+        - ucfnet/pseudo_labels/store.py
+        - ucfnet/runtime
+        - ucfnet/training/__init__.py
+        - ucfnet/training/area.py
+        - ucfnet/training/distributed.py
+        - ucfnet/training/engine.py
+        - ucfnet/training/live.py
+        - ucfnet/training/schedules.py
+        - ucfnet/training/stereo.py
         - data/manifests
         - data/synthetic
         - data/middlebury-motorcycle
@@ -170,8 +329,31 @@ stages:
     desc: The round ledger (every round's label metadata and metrics) and the final model.
     cmd: python -m stages.iterate
     deps:
+      - stages/__init__.py
       - stages/iterate.py
-      - ucfnet/ledger.py
+      - ucfnet/__init__.py
+      - ucfnet/config.py
+      - ucfnet/data/__init__.py
+      - ucfnet/data/formats.py
+      - ucfnet/data/manifest.py
+      - ucfnet/data/pairs.py
+      - ucfnet/data/specs.py
+      - ucfnet/errors.py
+      - ucfnet/inference/__init__.py
+      - ucfnet/inference/store.py
+      - ucfnet/io/__init__.py
+      - ucfnet/io/atomic.py
+      - ucfnet/io/jsonio.py
+      - ucfnet/io/tables.py
+      - ucfnet/metrics.py
+      - ucfnet/pseudo_labels
+      - ucfnet/runtime/__init__.py
+      - ucfnet/runtime/allocator.py
+      - ucfnet/runtime/datasets.py
+      - ucfnet/runtime/devices.py
+      - ucfnet/runtime/paths.py
+      - ucfnet/runtime/seeding.py
+      - ucfnet/runtime/stage.py
       - runs/rounds
       - metrics/rounds
     params:
@@ -187,12 +369,39 @@ stages:
     desc: Train a monocular depth network on the final round's pseudo-labels alone.
     cmd: python -m stages.mono_train
     deps:
+      - stages/__init__.py
       - stages/mono_train.py
-      - ucfnet/models
+      - ucfnet/__init__.py
+      - ucfnet/colorize.py
+      - ucfnet/config.py
+      - ucfnet/data/__init__.py
+      - ucfnet/data/augment.py
+      - ucfnet/data/formats.py
+      - ucfnet/data/manifest.py
+      - ucfnet/data/pairs.py
+      - ucfnet/data/specs.py
+      - ucfnet/data/torch_datasets.py
+      - ucfnet/errors.py
+      - ucfnet/inference
+      - ucfnet/io/__init__.py
+      - ucfnet/io/atomic.py
+      - ucfnet/io/checkpoints.py
+      - ucfnet/io/jsonio.py
+      - ucfnet/io/tables.py
       - ucfnet/losses
+      - ucfnet/metrics.py
+      - ucfnet/models
+      - ucfnet/mono
+      - ucfnet/pseudo_labels/__init__.py
+      - ucfnet/pseudo_labels/filters.py
+      - ucfnet/runtime/__init__.py
+      - ucfnet/runtime/allocator.py
+      - ucfnet/runtime/datasets.py
+      - ucfnet/runtime/devices.py
+      - ucfnet/runtime/paths.py
+      - ucfnet/runtime/seeding.py
+      - ucfnet/runtime/stage.py
       - ucfnet/training
-      - ucfnet/depth.py
-      - ucfnet/data
       - data/manifests
       - data/synthetic
       - runs/iterate
@@ -210,12 +419,35 @@ stages:
     desc: Every metric against ground truth, the paper's tables and figures, and the report.
     cmd: python -m stages.evaluate
     deps:
+      - stages/__init__.py
       - stages/evaluate.py
-      - ucfnet/evaluation.py
-      - ucfnet/report.py
-      - ucfnet/figures.py
-      - ucfnet/sparsification.py
-      - ucfnet/baselines.py
+      - ucfnet/__init__.py
+      - ucfnet/colorize.py
+      - ucfnet/config.py
+      - ucfnet/data/__init__.py
+      - ucfnet/data/formats.py
+      - ucfnet/data/manifest.py
+      - ucfnet/data/pairs.py
+      - ucfnet/data/specs.py
+      - ucfnet/errors.py
+      - ucfnet/evaluation
+      - ucfnet/inference
+      - ucfnet/io/__init__.py
+      - ucfnet/io/atomic.py
+      - ucfnet/io/checkpoints.py
+      - ucfnet/io/jsonio.py
+      - ucfnet/io/tables.py
+      - ucfnet/metrics.py
+      - ucfnet/models
+      - ucfnet/pseudo_labels/__init__.py
+      - ucfnet/pseudo_labels/filters.py
+      - ucfnet/pseudo_labels/store.py
+      - ucfnet/runtime/__init__.py
+      - ucfnet/runtime/allocator.py
+      - ucfnet/runtime/devices.py
+      - ucfnet/runtime/paths.py
+      - ucfnet/runtime/seeding.py
+      - ucfnet/runtime/stage.py
       - data/manifests
       - data/synthetic
       - data/middlebury-motorcycle

@@ -1,0 +1,68 @@
+"""Every DVC stage's deps cover every project file its command imports, so `dvc repro` re-runs it
+when any of them changes (the import closure is static: see ``import_closure.py`` beside this file)."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from import_closure import import_closure, minimal_cover, stages_of
+
+ROOT = Path(__file__).resolve().parents[2]
+STAGES = stages_of(ROOT / "dvc.yaml")
+
+
+def test_every_stage_of_dvc_yaml_is_checked() -> None:
+    assert {stage.name for stage in STAGES} == {
+        "prepare", "manifests", "pretrain", "area_net", "predict", "filter", "adapt", "iterate", "mono_train",
+        "evaluate",
+    }
+
+
+@pytest.mark.parametrize("stage", STAGES, ids=[stage.name for stage in STAGES])
+def test_stage_deps_cover_its_import_closure(stage) -> None:
+    missing = stage.uncovered()
+    assert not missing, (
+        f"dvc.yaml stage {stage.name!r} imports files its deps do not cover: {[str(p) for p in missing]}."
+        " `python tests/pipeline/import_closure.py` prints the deps each stage needs."
+    )
+
+
+def test_a_removed_dep_is_reported() -> None:
+    pretrain = next(stage for stage in STAGES if stage.name == "pretrain")
+    without_models = dataclasses.replace(pretrain, deps=tuple(d for d in pretrain.deps if d != "ucfnet/models"))
+    missing = {str(path) for path in without_models.uncovered()}
+    assert "ucfnet/models/stereo/uncertainty.py" in missing  # the paper's U, reached through the network
+    assert "ucfnet/models/ops/conv3d.py" in missing
+
+
+def test_closure_follows_lazy_relative_and_function_level_imports(tmp_path: Path) -> None:
+    files = {
+        "ucfnet/__init__.py": "",
+        "ucfnet/models/__init__.py": '_LAZY_EXPORTS = {"Net": "ucfnet.models.net"}\n',
+        "ucfnet/models/net.py": "from .blocks import block\n",
+        "ucfnet/models/blocks.py": "def block():\n    from ucfnet.ops import kernel\n",
+        "ucfnet/ops.py": "kernel = 1\n",
+        "ucfnet/unused.py": "",
+        "stages/__init__.py": "",
+        "stages/train.py": "import numpy\nfrom ucfnet.models import Net\n",
+    }
+    for name, text in files.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text)
+    closure = {str(path) for path in import_closure(tmp_path, "stages.train")}
+    assert closure == set(files) - {"ucfnet/unused.py"}
+    assert minimal_cover(tmp_path, map(Path, closure - {"ucfnet/ops.py"}))[:2] == ["stages", "ucfnet/__init__.py"]
+
+
+def test_runtime_imports_no_network_loss_or_dataset() -> None:
+    code = "import sys, ucfnet.runtime.stage; print(' '.join(sorted(m for m in sys.modules if m.startswith('ucfnet'))))"
+    loaded = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                            check=True).stdout.split()
+    assert "ucfnet.runtime.stage" in loaded and "ucfnet.config" in loaded
+    heavy = [m for m in loaded if m.startswith(("ucfnet.models", "ucfnet.training", "ucfnet.losses", "ucfnet.data"))]
+    assert not heavy, f"ucfnet.runtime.stage pulls in {heavy}"
+    assert len(loaded) <= 12
