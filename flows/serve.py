@@ -1,5 +1,9 @@
-"""Serve the flows from this process: the ingest flow on a schedule, the pipeline and the sharded
-prediction on demand (start them from the UI or with ``prefect deployment run``).
+"""Serve the deployments of ``prefect.yaml`` from this process: the ingest flow on its schedule, the
+pipeline and the sharded prediction on demand (start them from the UI or ``prefect deployment run``).
+
+``prefect.yaml`` is the one definition of the deployments (names, entrypoints, tags, parameters,
+schedules, concurrency); ``prefect deploy --all`` reads the same file for a work pool. The flags
+below override the scheduled deployment's schedule and a few parameters for this process only.
 
 Needs a Prefect server (docs/prefect.md). From the repository root::
 
@@ -9,50 +13,67 @@ Needs a Prefect server (docs/prefect.md). From the repository root::
 from __future__ import annotations
 
 import argparse
+import importlib
 from datetime import timedelta
+from pathlib import Path
 from typing import Any
 
+import yaml
 from prefect import serve
 
-from flows.ingest import ingest_flow
-from flows.pipeline import pipeline_flow
-from flows.predict_shards import predict_shards_flow
-
-DEFAULT_CRON = "*/15 * * * *"
+PREFECT_YAML = Path(__file__).resolve().parents[1] / "prefect.yaml"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     when = parser.add_mutually_exclusive_group()
-    when.add_argument("--cron", default=None, help=f"ingest schedule, cron syntax (default: {DEFAULT_CRON!r})")
-    when.add_argument("--interval", type=float, default=None, help="ingest schedule: every N seconds instead")
-    parser.add_argument("--name", default="ucfnet-ingest", help="deployment name of the scheduled ingest")
-    parser.add_argument("--root", default=".", help="project root the flows work in (default: .)")
+    when.add_argument("--cron", default=None, help="schedule of the scheduled deployment, cron syntax"
+                      " (default: prefect.yaml's)")
+    when.add_argument("--interval", type=float, default=None, help="schedule: every N seconds instead")
+    parser.add_argument("--root", default=None, help="project root the flows work in (default: prefect.yaml's)")
     parser.add_argument("--no-pipeline", action="store_true", help="ingest only; do not start adaptation rounds")
-    parser.add_argument("--min-age", type=float, default=5.0, help="seconds an inbox file must be untouched")
+    parser.add_argument("--min-age", type=float, default=None, help="seconds an inbox file must be untouched")
+    parser.add_argument("--spec", type=Path, default=PREFECT_YAML, help="the deployments file (prefect.yaml)")
     return parser.parse_args(argv)
 
 
+def _flow(entrypoint: str) -> Any:
+    """The flow object of an entrypoint ``flows/ingest.py:ingest_flow``."""
+    path, name = entrypoint.split(":")
+    return getattr(importlib.import_module(Path(path).with_suffix("").as_posix().replace("/", ".")), name)
+
+
+def _schedule(spec: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
+    if args.interval:
+        return {"interval": timedelta(seconds=args.interval)}
+    if args.cron:
+        return {"cron": args.cron}
+    schedule = spec["schedules"][0]
+    return {"cron": schedule["cron"]} if "cron" in schedule else {"interval": timedelta(seconds=schedule["interval"])}
+
+
 def build_deployments(args: argparse.Namespace) -> list[Any]:
-    """The three deployments ``main`` serves (ingest scheduled, the others on demand)."""
-    schedule: dict[str, Any] = (
-        {"interval": timedelta(seconds=args.interval)} if args.interval else {"cron": args.cron or DEFAULT_CRON}
-    )
-    return [
-        ingest_flow.to_deployment(
-            name=args.name, **schedule, tags=["ucfnet", "ingest"], concurrency_limit=1,
-            parameters={"root": args.root, "run_pipeline": not args.no_pipeline, "min_age_seconds": args.min_age},
-            description="Move new pairs from data/inbox into data/ingested, then start an adaptation round.",
-        ),
-        pipeline_flow.to_deployment(
-            name="ucfnet-pipeline", tags=["ucfnet"], parameters={"root": args.root},
-            description="dvc repro, one task a stage.",
-        ),
-        predict_shards_flow.to_deployment(
-            name="ucfnet-predict-shards", tags=["ucfnet", "dask"], parameters={"root": args.root},
-            description="Predict a large unlabelled set in shards on Dask.",
-        ),
-    ]
+    """Every deployment of the spec file, with the command line's overrides applied."""
+    specs = yaml.safe_load(args.spec.read_text(encoding="utf-8"))["deployments"]
+    deployments = []
+    for spec in specs:
+        flow = _flow(spec["entrypoint"])
+        parameters = dict(spec.get("parameters") or {})
+        accepted = flow.parameters.properties
+        if args.root is not None:
+            parameters["root"] = args.root
+        if args.no_pipeline and "run_pipeline" in accepted:
+            parameters["run_pipeline"] = False
+        if args.min_age is not None and "min_age_seconds" in accepted:
+            parameters["min_age_seconds"] = args.min_age
+        extra = _schedule(spec, args) if spec.get("schedules") else {}
+        if spec.get("concurrency_limit") is not None:
+            extra["concurrency_limit"] = spec["concurrency_limit"]
+        deployments.append(flow.to_deployment(
+            name=spec["name"], description=spec.get("description"), tags=spec.get("tags"),
+            parameters=parameters, **extra,
+        ))
+    return deployments
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -6,7 +6,8 @@ import shutil
 from pathlib import Path
 
 from ucfnet.data.specs import spec_name
-from ucfnet.evaluation.engine import EvaluationInputs, RoundInputs, SparsificationSettings, run_evaluation
+from ucfnet.evaluation.engine import run_evaluation
+from ucfnet.evaluation.inputs import EvaluationInputs, RoundInputs, SparsificationSettings
 from ucfnet.io.atomic import atomic_copy, atomic_directory
 from ucfnet.runtime.paths import AREA_MODEL, DATA_ROOT, METRICS, RUNS, round_dir
 from ucfnet.runtime.stage import run_stage, start_stage

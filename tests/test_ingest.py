@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 from ucfnet import ingest
+from ucfnet.data.inbox import IngestError, IngestPaths, name_problem
 from ucfnet.data.pairs import pair_id_for
 from ucfnet.data.specs import resolve_dataset
-from ucfnet.ingest import IngestError, IngestPaths, ingest_inbox, name_problem
+from ucfnet.ingest import ingest_inbox
 
 OLD = time.time() - 7200  # older than the orphan grace period
 

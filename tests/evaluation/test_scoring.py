@@ -16,7 +16,8 @@ from torch import nn
 from ucfnet.data.formats import read_disparity, read_image, write_image, write_occlusion_mask, write_pfm
 from ucfnet.data.specs import resolve_dataset
 from ucfnet.errors import CheckpointError, ConfigError, DatasetError, InputFileError
-from ucfnet.evaluation.engine import EvaluationInputs, RoundInputs, SparsificationSettings, run_evaluation
+from ucfnet.evaluation.engine import run_evaluation
+from ucfnet.evaluation.inputs import EvaluationInputs, RoundInputs, SparsificationSettings
 from ucfnet.evaluation.scoring import evaluate_checkpoint, evaluate_pairs, format_metrics_table
 from ucfnet.inference.predictor import predict_pair, predict_pairs
 from ucfnet.io.checkpoints import Checkpoint, load_checkpoint, save_checkpoint

@@ -139,14 +139,22 @@ def test_new_pairs_start_the_pipeline(prefect_server, tmp_path: Path) -> None:
 
 
 def test_schedule_in_serve_and_prefect_yaml() -> None:
+    spec = yaml.safe_load((REPO / "prefect.yaml").read_text())
     ingest_deployment, *on_demand = build_deployments(parse_args(["--cron", "0 * * * *", "--no-pipeline"]))
     assert ingest_deployment.schedules[0].schedule.cron == "0 * * * *"
     assert ingest_deployment.parameters["run_pipeline"] is False
     assert all(not d.schedules for d in on_demand)
     every_minute = build_deployments(parse_args(["--interval", "60"]))[0]
     assert every_minute.schedules[0].schedule.interval.total_seconds() == 60
+    # served and deployed alike: the same names, descriptions, tags, parameters and schedule
+    served = build_deployments(parse_args([]))
+    assert [d.name for d in served] == [d["name"] for d in spec["deployments"]]
+    for deployment, entry in zip(served, spec["deployments"]):
+        assert deployment.description == entry["description"] and deployment.tags == entry["tags"]
+        assert deployment.parameters == entry["parameters"]
+    assert served[0].schedules[0].schedule.cron == spec["deployments"][0]["schedules"][0]["cron"]
+    assert served[0].concurrency_limit == 1
 
-    spec = yaml.safe_load((REPO / "prefect.yaml").read_text())
     by_name = {d["name"]: d for d in spec["deployments"]}
     ingest_spec = by_name["ucfnet-ingest"]
     assert ingest_spec["entrypoint"] == "flows/ingest.py:ingest_flow"

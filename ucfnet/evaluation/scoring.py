@@ -20,11 +20,7 @@ from ucfnet.data.formats import read_disparity, read_image, read_occlusion_mask
 from ucfnet.data.pairs import StereoPair, nonoccluded_mask_path
 from ucfnet.data.specs import resolve_dataset
 from ucfnet.errors import DatasetError, InputFileError
-from ucfnet.evaluation.report import (
-    METRIC_LABELS,
-    Table,
-    markdown_table,
-)
+from ucfnet.evaluation.report import METRIC_LABELS, Table, markdown_table
 from ucfnet.inference.predictor import predict_pair
 from ucfnet.io.atomic import atomic_write_text
 from ucfnet.io.checkpoints import Checkpoint, load_checkpoint
