@@ -8,7 +8,7 @@ setting runs in its own process, so one peak does not hide the other::
     python benchmarks/train_step.py --repeats 5           # both settings, 2 threads
     python benchmarks/train_step.py --only small --small-height 192 --small-width-px 384
     python benchmarks/train_step.py --only small --device cuda --amp
-    python benchmarks/train_step.py --return-freed-memory # without ucfnet.allocator's settings
+    python benchmarks/train_step.py --return-freed-memory # without ucfnet.runtime.allocator's settings
 
 A benchmark, not a test: on a shared machine take the medians as indicative; the CPU time per
 step (all threads) is less sensitive to other jobs than the wall time.
@@ -117,7 +117,7 @@ def main() -> None:
     parser.add_argument("--amp", action="store_true", help="bf16 autocast (CUDA only)")
     parser.add_argument("--only", choices=("paper", "small"), help="run one setting")
     parser.add_argument("--return-freed-memory", action="store_true",
-                        help="leave glibc malloc as it is (no ucfnet.allocator settings)")
+                        help="leave glibc malloc as it is (no ucfnet.runtime.allocator settings)")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:

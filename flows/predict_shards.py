@@ -1,7 +1,7 @@
 """Prediction over a large unlabelled set, mapped over shards of pairs on a Dask cluster.
 
 Each shard is one Prefect task on a Dask worker: it loads the checkpoint once, runs
-:func:`ucfnet.inference.predict_pairs` over its pairs into a shard folder and returns its rows;
+:func:`ucfnet.inference.predictor.predict_pairs` over its pairs into a shard folder and returns its rows;
 the flow moves every ``<pair_id>.npz`` into one store and writes ``predictions.parquet`` from the
 gathered rows, the same layout ``predict@rK`` writes, the whole store replaced atomically.
 

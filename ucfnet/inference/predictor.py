@@ -5,7 +5,7 @@ The prediction store of one round is a folder::
     <out_dir>/<pair_id>.npz        disparity float32, sigma float16, area float16 (with an area net)
     <out_dir>/predictions.parquet  one row a pair (PREDICTION_SCHEMA)
 
-written as a whole through :func:`ucfnet.atomic.atomic_directory`, so a killed run leaves the
+written as a whole through :func:`ucfnet.io.atomic.atomic_directory`, so a killed run leaves the
 previous store intact.
 """
 

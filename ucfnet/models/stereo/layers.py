@@ -69,7 +69,7 @@ class ConvNorm(nn.Module):
     In eval mode the norm (then an affine map with fixed statistics) is folded into the
     convolution's weights and bias on the fly: the same function in one pass instead of two,
     with no cached copy that could go stale. In training mode it is conv → BN, the BN computed by
-    ``ucfnet.models.norm_act`` (the same function as ``nn.BatchNorm*``).
+    ``ucfnet.models.ops.norm_act`` (the same function as ``nn.BatchNorm*``).
     """
 
     def __init__(self, conv: nn.Conv2d | nn.Conv3d | nn.ConvTranspose3d, norm: nn.BatchNorm2d | nn.BatchNorm3d):
@@ -100,7 +100,7 @@ def conv_bn(in_channels: int, out_channels: int, kernel: int = 3, stride: int = 
 class ConvNormAct(nn.Sequential):
     """``ConvNorm`` then the switchable ``Activation`` (a Sequential, so parameter names stay
     ``0.conv``, ``0.norm``). In training the norm and activation run as one autograd node that
-    keeps one volume fewer for the backward (``ucfnet.models.norm_act``)."""
+    keeps one volume fewer for the backward (``ucfnet.models.ops.norm_act``)."""
 
     def __init__(self, conv_norm: ConvNorm, activation: Activation) -> None:
         super().__init__(conv_norm, activation)
