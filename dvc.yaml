@@ -204,11 +204,12 @@ stages:
         - data/manifests
         - data/synthetic
         - data/middlebury-motorcycle
-        - ${item.input_model}
+        - ${item.predict_model}
       params:
         - common.device
         - common.num_threads
-        - rounds.${key}.input_model
+        - rounds.${key}.predict_model
+        - evaluate.exclude_beyond_max_disp
       outs:
         - runs/rounds/${key}/predictions:
             persist: true
@@ -241,6 +242,7 @@ stages:
         - ucfnet/io/tables.py
         - ucfnet/metrics.py
         - ucfnet/pseudo_labels/__init__.py
+        - ucfnet/pseudo_labels/classical.py
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/store.py
         - ucfnet/runtime/__init__.py
@@ -251,10 +253,14 @@ stages:
         - ucfnet/runtime/seeding.py
         - ucfnet/runtime/stage.py
         - data/manifests
+        - data/synthetic               # the images: the sgbm filters match them
+        - data/middlebury-motorcycle
         - runs/rounds/${key}/predictions
       params:
         - rounds.${key}.filter
         - rounds.${key}.threshold
+        - rounds.${key}.predict_model
+        - sgbm
       outs:
         - runs/rounds/${key}/labels:
             persist: true
@@ -289,6 +295,7 @@ stages:
         - ucfnet/metrics.py
         - ucfnet/models
         - ucfnet/pseudo_labels/__init__.py
+        - ucfnet/pseudo_labels/classical.py
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/store.py
         - ucfnet/runtime
@@ -303,9 +310,10 @@ stages:
         - data/synthetic
         - data/middlebury-motorcycle
         - runs/rounds/${key}/labels
-        - ${item.input_model}
+        - ${item.init_model}
       params:
         - common
+        - rounds.${key}.init_model
         - rounds.${key}.epochs
         - rounds.${key}.lr
         - rounds.${key}.refine_epochs
@@ -393,6 +401,7 @@ stages:
       - ucfnet/models
       - ucfnet/mono
       - ucfnet/pseudo_labels/__init__.py
+      - ucfnet/pseudo_labels/classical.py
       - ucfnet/pseudo_labels/filters.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
@@ -408,6 +417,7 @@ stages:
     params:
       - common
       - mono
+      - sgbm
     outs:
       - runs/mono:
           persist: true
@@ -440,6 +450,7 @@ stages:
       - ucfnet/metrics.py
       - ucfnet/models
       - ucfnet/pseudo_labels/__init__.py
+      - ucfnet/pseudo_labels/classical.py
       - ucfnet/pseudo_labels/filters.py
       - ucfnet/pseudo_labels/store.py
       - ucfnet/runtime/__init__.py
@@ -459,6 +470,7 @@ stages:
       - common.device
       - common.num_threads
       - evaluate
+      - sgbm
     outs:
       - runs/evaluate:
           persist: true

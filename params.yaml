@@ -41,6 +41,7 @@ pretrain:
   mish_epochs: 5        # … then Mish (paper 15)
   refine_epochs: 1      # refinement alone, trunk frozen (paper 20)
   refine_lr: 0.0001
+  mish_milestones: []  # no decay in this short run (paper: [0.6667, 0.8, 0.9333])
   loss_weights: {stage3: 0.5, stage2: 0.7, stage1: 1.0, refined: 1.0}
   checkpoint_every: 100
   num_workers: 0
@@ -58,14 +59,17 @@ area_net:
 # Targets to adapt to (dataset specs, see README): pooled into one unlabelled target set.
 targets: [synthetic-target, middlebury-motorcycle]
 
-# One entry per round; round k+1 predicts with round k's model.
+# One entry per round. predict_model predicts the round's labels; init_model is where its training
+# starts (the paper's iteration study fine-tunes the pre-trained model again on the new labels).
 rounds:
   r1:
-    input_model: runs/area_net/model.pt
-    filter: area          # area (U_area < t, paper best 0.2) or pixel (sqrt(U_pixel) < t, paper best 0.9)
-    threshold: 0.4        # paper 0.2; this small CPU-trained area net is over-cautious on the target (docs/results.md)
-    epochs: 6             # trunk, refinement frozen (paper 50 at lr 1e-3; 1e-3 hurt this short run)
-    lr: 0.0001
+    predict_model: runs/area_net/model.pt
+    init_model: runs/area_net/model.pt
+    filter: sgbm          # SGBM pixels that pass its left-right check within t px: the classical proxy
+                          # (not the paper's; paper: area, U_area < 0.2 — params/paper.yaml, docs/training.md)
+    threshold: 1.0
+    epochs: 12            # trunk, refinement frozen (paper 50 at lr 1e-3)
+    lr: 0.0005
     refine_epochs: 1      # refinement alone (paper 50, lr 1e-4)
     refine_lr: 0.0001
     area_epochs: 0        # re-training the area net on its own labels made round 2 worse here (docs/results.md)
@@ -73,11 +77,12 @@ rounds:
     crop: [128, 256]
     batch_size: 2
   r2:
-    input_model: runs/rounds/r1/model.pt
-    filter: area
+    predict_model: runs/rounds/r1/model.pt
+    init_model: runs/area_net/model.pt   # the pre-trained model again, on round 1's labels (the paper's reading)
+    filter: sgbm_area     # SGBM-LRC pixels the round-1 model agrees with (1 px), and every pixel with U_area < t
     threshold: 0.4
-    epochs: 6
-    lr: 0.0001
+    epochs: 12
+    lr: 0.0005
     refine_epochs: 1
     refine_lr: 0.0001
     area_epochs: 0
@@ -103,5 +108,10 @@ mono:
 evaluate:
   targets: [synthetic-target, middlebury-motorcycle]
   sparsification_step: 0.05
-  sgbm_num_disparities: 64
-  sgbm_block_size: 5
+  exclude_beyond_max_disp: false  # true: score only ground truth below model.max_disp (not comparable to benchmarks)
+
+# OpenCV SGBM with a left-right check: the classical baseline of the evaluation, and the proxy the
+# sgbm / sgbm_area filters label with (not the paper's method).
+sgbm:
+  num_disparities: 64
+  block_size: 5

@@ -44,6 +44,7 @@ pretrain:
   mish_epochs: 15
   refine_epochs: 20
   refine_lr: 0.0001
+  mish_milestones: [0.6667, 0.8, 0.9333]   # lr halved after epochs 10, 12, 14 of the 15 Mish epochs
   loss_weights: {stage3: 0.5, stage2: 0.7, stage1: 1.0, refined: 1.0}
   checkpoint_every: 100
   num_workers: 0
@@ -51,7 +52,7 @@ pretrain:
 area_net:
   dataset: synthetic-source
   crop: [256, 512]
-  batch_size: 8
+  batch_size: 16        # global batch (paper)
   epochs: 15
   lr: 0.001
   milestones: [0.6667, 0.8, 0.9333]
@@ -61,10 +62,12 @@ area_net:
 # Targets to adapt to (dataset specs, see README): pooled into one unlabelled target set.
 targets: [synthetic-target, middlebury-motorcycle]
 
-# One entry per round; round k+1 predicts with round k's model.
+# One entry per round. predict_model predicts the round's labels; init_model is where its training
+# starts (the paper's iteration study fine-tunes the pre-trained model again on the new labels).
 rounds:
   r1:
-    input_model: runs/area_net/model.pt
+    predict_model: runs/area_net/model.pt
+    init_model: runs/area_net/model.pt
     filter: area          # area (U_area < t, paper best 0.2) or pixel (sqrt(U_pixel) < t, paper best 0.9)
     threshold: 0.2
     epochs: 50
@@ -74,9 +77,10 @@ rounds:
     area_epochs: 15
     area_lr: 0.001
     crop: [256, 512]
-    batch_size: 8
+    batch_size: 16        # global batch (paper)
   r2:
-    input_model: runs/rounds/r1/model.pt
+    predict_model: runs/rounds/r1/model.pt
+    init_model: runs/area_net/model.pt   # the pre-trained model, fine-tuned again (paper §4, iteration number)
     filter: area
     threshold: 0.2
     epochs: 50
@@ -106,5 +110,10 @@ mono:
 evaluate:
   targets: [synthetic-target, middlebury-motorcycle]
   sparsification_step: 0.05
-  sgbm_num_disparities: 192
-  sgbm_block_size: 5
+  exclude_beyond_max_disp: false  # true: score only ground truth below model.max_disp (not comparable to benchmarks)
+
+# OpenCV SGBM with a left-right check: the classical baseline of the evaluation, and the proxy the
+# sgbm / sgbm_area filters label with (not the paper's method).
+sgbm:
+  num_disparities: 192
+  block_size: 5

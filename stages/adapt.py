@@ -29,19 +29,19 @@ def main() -> None:
     out_dir = round_dir(round_name)
     if not pairs:
         # Every label of the round was empty (the paper's tunnel case, for all images): nothing to
-        # learn from, so the round passes its input model on unchanged rather than failing.
+        # learn from, so the round passes its starting model on unchanged rather than failing.
         log.warning("round %s: no pair has a usable pseudo-label; the model is passed on unchanged", round_name)
         (out_dir / "live").mkdir(parents=True, exist_ok=True)  # a declared (empty) output: no curve
-        atomic_copy(round_params.input_model, out_dir / "model.pt")
+        atomic_copy(round_params.init_model, out_dir / "model.pt")
         write_json(METRICS / "rounds" / round_name / "adapt.json", {"steps": 0, "labelled_pairs": 0})
         return
-    checkpoint = load_checkpoint(round_params.input_model)
+    checkpoint = load_checkpoint(round_params.init_model)
     stereo, area = checkpoint.stereo, checkpoint.area
     schedule = AdaptSchedule.from_params(
         round_params, len(pairs), area_net=params.area_net, stage_weights=params.pretrain.loss_weights,
         refinement=stereo.config.get("refinement", True), has_area=area is not None,
     )
-    resume = resume_path(out_dir, params_hash(round_params), file_checksum(round_params.input_model),
+    resume = resume_path(out_dir, params_hash(round_params), file_checksum(round_params.init_model),
                          sorted(labels), params.common.seed)
     result = adapt(
         stereo, area,

@@ -34,10 +34,11 @@ def main() -> None:
         rounds=[RoundInputs(name, round_dir(name) / "labels", round_dir(name) / "predictions")
                 for name in params.round_names],
         mono_metrics_path=METRICS / "mono.json",
+        exclude_beyond_max_disp=params.evaluate.exclude_beyond_max_disp,
         sparsification=SparsificationSettings(
             step=params.evaluate.sparsification_step,
-            sgbm_num_disparities=params.evaluate.sgbm_num_disparities,
-            sgbm_block_size=params.evaluate.sgbm_block_size,
+            sgbm_num_disparities=params.sgbm.num_disparities,
+            sgbm_block_size=params.sgbm.block_size,
         ),
     )
     out_dir = RUNS / "evaluate"

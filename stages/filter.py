@@ -1,4 +1,4 @@
-"""DVC stage `filter@rK`: keep √U_pixel < t or U_area < t; write KITTI PNG labels and Parquet metadata."""
+"""DVC stage `filter@rK`: keep the pixels round K's filter trusts; write KITTI PNG labels and Parquet metadata."""
 
 from __future__ import annotations
 
@@ -19,7 +19,8 @@ def main() -> None:
     labels = write_round_labels(
         round_dir(round_name) / "predictions", pairs, round_dir(round_name) / "labels",
         method=round_params.filter, threshold=round_params.threshold, round_name=round_name,
-        model_checksum=file_checksum(round_params.input_model), params_hash=params_hash(round_params),
+        model_checksum=file_checksum(round_params.predict_model), params_hash=params_hash(round_params),
+        sgbm=ctx.params.sgbm,
     )
     dataset_of = {pair.pair_id: pair.dataset for pair in pairs}
     summary = {}

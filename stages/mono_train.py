@@ -35,7 +35,7 @@ def main() -> None:
     out_dir = RUNS / "mono"
     labels = write_supervision_sets(
         load_checkpoint(FINAL_MODEL, ctx.device), train_pairs, out_dir / "supervision",
-        method=final_round.filter, threshold=final_round.threshold, device=ctx.device,
+        method=final_round.filter, threshold=final_round.threshold, device=ctx.device, sgbm=params.sgbm,
     )
     focal_baseline = focal_baseline_metres(pairs)
     supervisions = SUPERVISIONS if mono_params.compare else SUPERVISIONS[:1]

@@ -1,4 +1,4 @@
-"""DVC stage `predict@rK`: dense disparity, σ and U_area for every target pair with round K's input model."""
+"""DVC stage `predict@rK`: dense disparity, σ and U_area for every target pair with round K's predict_model."""
 
 from __future__ import annotations
 
@@ -16,10 +16,11 @@ def main() -> None:
     ctx = start_stage(f"predict@{round_name}")
     round_params = ctx.params.rounds[round_name]
     pairs = target_pairs(ctx.params)
-    checkpoint = load_checkpoint(round_params.input_model, ctx.device)
+    checkpoint = load_checkpoint(round_params.predict_model, ctx.device)
     out_dir = round_dir(round_name) / "predictions"
     predict_pairs(checkpoint, pairs, out_dir, ctx.device)
-    max_disp = float(checkpoint.stereo.config["max_disp"])
+    # Round metrics follow evaluate's protocol: every valid ground-truth pixel unless told otherwise.
+    max_disp = float(checkpoint.stereo.config["max_disp"]) if ctx.params.evaluate.exclude_beyond_max_disp else None
     write_json(METRICS / "rounds" / round_name / "predict.json", prediction_metrics(out_dir, pairs, max_disp))
 
 

@@ -91,3 +91,52 @@ def test_params_hash_is_stable_and_sensitive(default_params: dict) -> None:
     changed = parse_params(_mutated(default_params, "rounds.r1.threshold", 0.3))
     assert params_hash(first.rounds["r1"]) == params_hash(again.rounds["r1"])
     assert params_hash(first.rounds["r1"]) != params_hash(changed.rounds["r1"])
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("sgbm.num_disparities", 60, "multiple of 16"),
+        ("sgbm.block_size", 4, "odd"),
+        ("rounds.r1.filter", "lrc", "rounds.r1.filter"),
+        ("rounds.r2.threshold", 1.5, "area threshold"),  # sgbm_area thresholds U_area
+        ("pretrain.mish_milestones", [0.9, 0.5], "milestones must increase"),
+    ],
+)
+def test_proxy_and_schedule_keys_are_checked(default_params: dict, key: str, value: object, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        parse_params(_mutated(default_params, key, value))
+
+
+def test_rounds_name_the_predicting_and_the_starting_model(default_params: dict) -> None:
+    data = copy.deepcopy(default_params)
+    del data["rounds"]["r2"]["init_model"]
+    with pytest.raises(ConfigError, match=r"missing key 'rounds\.r2\.init_model'"):
+        parse_params(data)
+    paper = load_params(ROOT / "params" / "paper.yaml")
+    # the paper's iteration study: round 2 fine-tunes the pre-trained model on round 1's labels
+    assert paper.rounds["r2"].predict_model == "runs/rounds/r1/model.pt"
+    assert paper.rounds["r2"].init_model == paper.rounds["r1"].init_model == "runs/area_net/model.pt"
+    assert paper.rounds["r1"].filter == "area" and paper.rounds["r1"].threshold == 0.2
+    assert paper.area_net.batch_size == paper.rounds["r1"].batch_size == 16
+
+
+def test_batch_size_is_global_under_torchrun(monkeypatch: pytest.MonkeyPatch) -> None:
+    from ucfnet.config import CommonParams
+    from ucfnet.training.schedules import LoopOptions
+
+    monkeypatch.setenv("WORLD_SIZE", "4")
+    assert LoopOptions.from_params(CommonParams(), 16).batch_size == 4
+    with pytest.raises(ConfigError, match="not divisible"):
+        LoopOptions.from_params(CommonParams(), 6)
+    monkeypatch.delenv("WORLD_SIZE")
+    assert LoopOptions.from_params(CommonParams(), 6).batch_size == 6
+
+
+def test_paper_schedule_halves_the_lr_in_the_mish_phase_only() -> None:
+    from ucfnet.training.schedules import PretrainSchedule, milestone_steps
+
+    paper = load_params(ROOT / "params" / "paper.yaml").pretrain
+    schedule = PretrainSchedule.from_params(paper, n_items=16, refinement=True)  # one step an epoch
+    assert (schedule.relu_steps, schedule.mish_steps) == (20, 15)
+    assert milestone_steps(schedule.mish_steps, schedule.mish_milestones) == [10, 12, 14]

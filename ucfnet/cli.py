@@ -22,7 +22,8 @@ def _evaluate(args: argparse.Namespace) -> None:
     from ucfnet.evaluation.scoring import evaluate_checkpoint, format_metrics_table
 
     result = evaluate_checkpoint(
-        args.checkpoint, args.dataset, args.data_root, device=args.device, non_occluded=args.non_occluded
+        args.checkpoint, args.dataset, args.data_root, device=args.device, non_occluded=args.non_occluded,
+        exclude_beyond_max_disp=args.exclude_beyond_max_disp,
     )
     print(format_metrics_table(result))
     if args.json is not None:
@@ -53,6 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--json", type=Path, default=None, help="also write the metrics as JSON here")
     evaluate.add_argument("--data-root", type=Path, default=Path("data"), help="where built-in datasets live")
     evaluate.add_argument("--non-occluded", action="store_true", help="score non-occluded pixels only")
+    evaluate.add_argument("--exclude-beyond-max-disp", action="store_true",
+                          help="leave out ground truth at or beyond the network's max_disp (default: score every"
+                               " valid pixel, as the benchmarks do)")
     evaluate.add_argument("--device", default="auto", help="auto, cpu or cuda:N (default: auto)")
     evaluate.set_defaults(run=_evaluate)
     return parser

@@ -97,6 +97,8 @@ class PretrainParams(Section):
     mish_epochs: NonNegativeInt = 15
     refine_epochs: NonNegativeInt = 20
     refine_lr: PositiveFloat = 1e-4
+    # lr halved at these fractions of the Mish phase (paper: after epochs 10, 12, 14 of its 15)
+    mish_milestones: tuple[Fraction, ...] = (10 / 15, 12 / 15, 14 / 15)
     loss_weights: dict[str, Annotated[float, Field(ge=0)]] = Field(
         default_factory=lambda: {"stage3": 0.5, "stage2": 0.7, "stage1": 1.0, "refined": 1.0}
     )
@@ -113,6 +115,13 @@ class PretrainParams(Section):
             raise ValueError(f"expected a weight for at least one of {list(STAGE_NAMES)}")
         return value
 
+    @field_validator("mish_milestones")
+    @classmethod
+    def _increasing_milestones(cls, value: tuple[float, ...]) -> tuple[float, ...]:
+        if list(value) != sorted(value):
+            raise ValueError(f"milestones must increase (got {list(value)})")
+        return value
+
     @model_validator(mode="after")
     def _some_training(self) -> PretrainParams:
         if self.relu_epochs + self.mish_epochs + self.refine_epochs == 0:
@@ -123,7 +132,7 @@ class PretrainParams(Section):
 class AreaNetParams(Section):
     dataset: str = "synthetic-source"
     crop: CropSize = (256, 512)
-    batch_size: PositiveInt = 8
+    batch_size: PositiveInt = 16  # global (all processes together under torchrun)
     epochs: PositiveInt = 15
     lr: PositiveFloat = 1e-3
     milestones: tuple[Fraction, ...] = (10 / 15, 12 / 15, 14 / 15)
@@ -138,9 +147,14 @@ class AreaNetParams(Section):
         return value
 
 
+#: label sources a round can filter with: the paper's two, and the classical proxy beside them
+FILTERS = ("pixel", "area", "sgbm", "sgbm_area")
+
+
 class RoundParams(Section):
-    input_model: str
-    filter: Literal["pixel", "area"] = "area"
+    predict_model: str  # predicts this round's pseudo-labels
+    init_model: str  # the weights this round's training starts from (paper: the pre-trained model)
+    filter: Literal["pixel", "area", "sgbm", "sgbm_area"] = "area"
     threshold: PositiveFloat = 0.2
     epochs: NonNegativeInt = 50
     lr: PositiveFloat = 1e-3
@@ -149,11 +163,11 @@ class RoundParams(Section):
     area_epochs: NonNegativeInt = 15
     area_lr: PositiveFloat = 1e-3
     crop: CropSize = (256, 512)
-    batch_size: PositiveInt = 8
+    batch_size: PositiveInt = 16  # global (all processes together under torchrun)
 
     @model_validator(mode="after")
     def _threshold_range(self) -> RoundParams:
-        if self.filter == "area" and not self.threshold < 1:
+        if self.filter in ("area", "sgbm_area") and not self.threshold < 1:
             raise ValueError(f"an area threshold must lie in (0, 1) (got {self.threshold})")
         if self.epochs + self.refine_epochs + self.area_epochs == 0:
             raise ValueError("epochs + refine_epochs + area_epochs must be positive")
@@ -177,11 +191,26 @@ class MonoParams(Section):
     compare: bool = True
 
 
+class SgbmParams(Section):
+    """OpenCV SGBM with a left-right check: the classical baseline, and the ``sgbm*`` filters' proxy."""
+
+    num_disparities: PositiveInt = 64
+    block_size: PositiveInt = 5
+
+    @model_validator(mode="after")
+    def _opencv_limits(self) -> SgbmParams:
+        if self.num_disparities % 16:
+            raise ValueError(f"num_disparities must be a multiple of 16 (got {self.num_disparities})")
+        if self.block_size % 2 == 0:
+            raise ValueError(f"block_size must be odd (got {self.block_size})")
+        return self
+
+
 class EvaluateParams(Section):
     targets: list[str] = Field(default_factory=lambda: ["synthetic-target", "middlebury-motorcycle"])
     sparsification_step: Fraction = 0.05
-    sgbm_num_disparities: PositiveInt = 64
-    sgbm_block_size: PositiveInt = 5
+    # Benchmarks count every valid ground-truth pixel; true restricts scoring to d < model.max_disp.
+    exclude_beyond_max_disp: bool = False
 
 
 class Params(Section):
@@ -198,6 +227,7 @@ class Params(Section):
     iterate: IterateParams = Field(default_factory=IterateParams)
     mono: MonoParams = Field(default_factory=MonoParams)
     evaluate: EvaluateParams = Field(default_factory=EvaluateParams)
+    sgbm: SgbmParams = Field(default_factory=SgbmParams)
 
     @field_validator("rounds")
     @classmethod

@@ -11,8 +11,9 @@ import torch
 from torch import nn
 
 from ucfnet.errors import ConfigError
-from ucfnet.evaluation.baselines import lrc_discrepancy, lrc_mask, network_lrc, sgbm_disparity, warp_right_to_left
+from ucfnet.evaluation.baselines import network_lrc
 from ucfnet.io.checkpoints import Checkpoint
+from ucfnet.pseudo_labels.classical import lrc_discrepancy, lrc_mask, sgbm_disparity, warp_right_to_left
 
 H, W = 8, 60
 BACKGROUND, FOREGROUND = 2.0, 8.0

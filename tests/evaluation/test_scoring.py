@@ -107,19 +107,41 @@ def test_non_occluded_without_a_mask_is_a_clear_error(tmp_path: Path):
         evaluate_pairs(_fake_checkpoint(), resolve_dataset(spec, tmp_path), torch.device("cpu"), spec, True)
 
 
-def test_evaluate_checkpoint_matches_a_direct_computation(middlebury: str, tmp_path: Path):
+@pytest.mark.parametrize("exclude", [False, True], ids=["every-valid-pixel", "below-max-disp"])
+def test_evaluate_checkpoint_matches_a_direct_computation(middlebury: str, tmp_path: Path, exclude: bool):
     ckpt = _tiny_checkpoint(tmp_path / "model.pt", seed=0)
-    result = evaluate_checkpoint(ckpt, middlebury, tmp_path, "cpu")
+    result = evaluate_checkpoint(ckpt, middlebury, tmp_path, "cpu", exclude_beyond_max_disp=exclude)
     checkpoint = load_checkpoint(ckpt)
+    max_disp = 32 if exclude else None  # by default every valid ground-truth pixel counts, as benchmarks do
     total = ErrorCounts()
     for pair in resolve_dataset(middlebury, tmp_path):
         prediction = predict_pair(checkpoint, read_image(pair.left), read_image(pair.right))
-        total = total.add(error_counts(prediction.disparity, read_disparity(pair.disparity), max_disp=32))
+        total = total.add(error_counts(prediction.disparity, read_disparity(pair.disparity), max_disp=max_disp))
     expected = total.as_metrics()
     for key in ("epe", "d1_all", "bad1", "bad2", "bad3"):
         assert getattr(result, key) == pytest.approx(expected[key], rel=1e-5)
     assert 100 >= result.bad1 >= result.bad2 >= result.bad3 >= 0
-    assert result.max_disp == 32
+    assert result.max_disp == max_disp
+    assert result.protocol == ("all valid ground truth below 32 px" if exclude else "all valid ground truth")
+
+
+def test_ground_truth_beyond_the_network_range_counts_unless_excluded(tmp_path: Path):
+    folder = tmp_path / "mb" / "far"
+    _scene(folder, seed=3)
+    gt = np.full((H, W), SHIFT, np.float32)
+    gt[H // 2:, :] = 40.0  # a near floor: beyond the network's max_disp of 32
+    write_pfm(folder / "disp0GT.pfm", gt)
+    stereo = _HalfWrong()
+    stereo.config = {"max_disp": 32}
+    checkpoint = Checkpoint(stereo=stereo, path=Path("fake.pt"))
+    spec = f"middlebury:{tmp_path / 'mb'}"
+    pairs = resolve_dataset(spec, tmp_path)
+    every = evaluate_pairs(checkpoint, pairs, torch.device("cpu"), spec)
+    inside = evaluate_pairs(checkpoint, pairs, torch.device("cpu"), spec, exclude_beyond_max_disp=True)
+    assert every.counts.n_pixels == H * W and inside.counts.n_pixels == H * W // 2
+    assert every.bad2 == pytest.approx(75.0)  # the unreachable half counts as errors, as on a benchmark
+    assert inside.bad2 == pytest.approx(50.0)
+    assert every.to_dict()["protocol"] == "all valid ground truth"
 
 
 def test_json_has_the_promised_keys_and_is_strict(middlebury: str, tmp_path: Path):

@@ -31,7 +31,8 @@ CROP = (32, 64)
 OPTIONS = LoopOptions(seed=0, batch_size=1, device="cpu", checkpoint_every=2, progress=False)
 
 # the schedules as the stages build them, from the params schema's defaults (the paper's values)
-PRETRAIN, AREA, ROUND, MONO = PretrainParams(), AreaNetParams(), RoundParams(input_model="unused"), MonoParams()
+PRETRAIN, AREA, MONO = PretrainParams(), AreaNetParams(), MonoParams()
+ROUND = RoundParams(predict_model="unused", init_model="unused")
 
 
 def _pretrain_schedule(relu_steps: int, mish_steps: int, refine_steps: int) -> PretrainSchedule:

@@ -21,7 +21,7 @@ from ucfnet.colorize import colorize_disparity, colorize_error, colorize_uncerta
 from ucfnet.data.formats import read_disparity
 from ucfnet.data.pairs import StereoPair
 from ucfnet.errors import CheckpointError, ConfigError, InputFileError
-from ucfnet.evaluation.baselines import network_lrc, sgbm_disparity
+from ucfnet.evaluation.baselines import network_lrc
 from ucfnet.evaluation.figures import Panel, example_grid, rounds_figure, sparsification_figure
 from ucfnet.evaluation.inputs import SOURCE_LABELS, EvaluationInputs, RoundInputs, SparsificationSettings
 from ucfnet.evaluation.report import (
@@ -42,6 +42,7 @@ from ucfnet.evaluation.sparsification import (
     PAPER_SWEEPS,
     SparsificationCurve,
     oracle_curve,
+    proxy_sweep,
     sparsification_curve,
     threshold_sweep,
 )
@@ -50,6 +51,7 @@ from ucfnet.io.atomic import atomic_directory, atomic_write_text
 from ucfnet.io.checkpoints import load_checkpoint
 from ucfnet.io.jsonio import write_json
 from ucfnet.metrics import ErrorCounts, error_counts, headline_metric, valid_ground_truth
+from ucfnet.pseudo_labels.classical import sgbm_disparity
 from ucfnet.pseudo_labels.store import read_label_table
 from ucfnet.runtime.devices import resolve_device
 
@@ -94,16 +96,24 @@ class _PixelPool:
         return out
 
     def threshold_rows(self) -> list[list[Any]]:
-        """The paper's threshold grid (pixel σ 0.7…1.0, area 0.1…0.5) on the pooled pixels:
-        filter, threshold, label D1 / EPE, density and overlap (both over ground-truth pixels)."""
+        """The paper's threshold grid (pixel σ 0.7…1.0, area 0.1…0.5), and the proxy filters' (sgbm LRC
+        0.5…2 px, sgbm_area 0.1…0.5) on the pooled pixels: filter, threshold, label D1 / EPE, density
+        and overlap (both over ground-truth pixels)."""
         if not self.gt:
             return []
         gt, pred = np.concatenate(self.gt), np.concatenate(self.pred)
-        rows = []
+        rows, sweeps = [], []
         for method, source in (("pixel", "u_pixel"), ("area", "u_area")):
-            if source not in self.uncertainty:
-                continue
-            sweep = threshold_sweep(pred, gt, np.concatenate(self.uncertainty[source]), PAPER_SWEEPS[method])
+            if source in self.uncertainty:
+                sweeps.append((method, threshold_sweep(pred, gt, np.concatenate(self.uncertainty[source]),
+                                                       PAPER_SWEEPS[method])))
+        if "sgbm_lrc" in self.uncertainty:
+            sgbm_pred, discrepancy = np.concatenate(self.sgbm_pred), np.concatenate(self.uncertainty["sgbm_lrc"])
+            sweeps.append(("sgbm", proxy_sweep("sgbm", pred, gt, sgbm_pred, discrepancy)))
+            if "u_area" in self.uncertainty:
+                area = np.concatenate(self.uncertainty["u_area"])
+                sweeps.append(("sgbm_area", proxy_sweep("sgbm_area", pred, gt, sgbm_pred, discrepancy, area)))
+        for method, sweep in sweeps:
             rows += [[method, row.threshold, row.label_d1_all, row.label_epe, 100 * row.density, 100 * row.overlap]
                      for row in sweep.itertuples(index=False)]
         return rows
@@ -311,7 +321,8 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
                     pool.add("sgbm_lrc", sgbm.discrepancy[valid])
 
             results[target][model_name] = evaluate_pairs(
-                checkpoint, pairs, device, specs[target], config.non_occluded, on_prediction
+                checkpoint, pairs, device, specs[target], config.non_occluded, on_prediction,
+                exclude_beyond_max_disp=config.exclude_beyond_max_disp,
             )
 
     curves = {target: pool.curves(steps) for target, pool in pools.items()}
@@ -384,11 +395,13 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
             tables.append(threshold_table(sweep_rows, ranked_model))
         if mono is not None:
             tables.append(mono_table(mono))
+        protocol = (" below the network's max disparity (not the benchmarks' protocol)"
+                    if config.exclude_beyond_max_disp else ", as the benchmarks count them")
         intro = (
             f"Models: {', '.join(f'`{m}` ({models[m]})' for m in model_names)}. "
             f"Targets: {', '.join(f'`{t}` ({specs[t]})' for t in targets)}. "
-            f"{'Non-occluded' if config.non_occluded else 'All'} pixels with ground truth below the "
-            "network's max disparity, pooled over every image of a target. See docs/evaluation.md."
+            f"{'Non-occluded' if config.non_occluded else 'All'} pixels with valid ground truth{protocol}, "
+            "pooled over every image of a target. See docs/evaluation.md."
         )
         write_report(tmp / "report", tables, figures, intro=intro)
     return {

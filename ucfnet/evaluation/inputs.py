@@ -56,6 +56,7 @@ class EvaluationInputs:
     mono_metrics_path: Path | None = None
     sparsification: SparsificationSettings = field(default_factory=SparsificationSettings)
     non_occluded: bool = False
+    exclude_beyond_max_disp: bool = False
 
     def __post_init__(self) -> None:
         self.models = {str(k): Path(v) for k, v in dict(self.models).items()}

@@ -43,7 +43,14 @@ class EvaluationResult:
     counts: ErrorCounts
     pairs: list[dict[str, Any]] = field(default_factory=list)
     non_occluded: bool = False
+    #: set when ground truth at or beyond the network's max_disp was left out (not the benchmarks' protocol)
     max_disp: float | None = None
+
+    @property
+    def protocol(self) -> str:
+        """Which ground-truth pixels were scored, in words (every table states it)."""
+        pixels = "non-occluded" if self.non_occluded else "all"
+        return f"{pixels} valid ground truth" + (f" below {self.max_disp:g} px" if self.max_disp else "")
 
     @property
     def metrics(self) -> dict[str, float]:
@@ -97,6 +104,7 @@ class EvaluationResult:
             "dataset": self.dataset,
             "non_occluded": self.non_occluded,
             "max_disp": self.max_disp,
+            "protocol": self.protocol,
             "pairs": self.pairs,
         })
 
@@ -113,10 +121,10 @@ def format_metrics_table(results: EvaluationResult | Sequence[EvaluationResult])
         results = [results]
     table = Table(
         "Evaluation",
-        ["Dataset", "Checkpoint", "Headline", *(METRIC_LABELS[k] for k in METRIC_KEYS), "Pairs"],
+        ["Dataset", "Checkpoint", "Headline", *(METRIC_LABELS[k] for k in METRIC_KEYS), "Pairs", "Scored"],
         [
             [r.dataset, Path(r.checkpoint).name, METRIC_LABELS[r.headline_metric],
-             *(r.metrics[k] for k in METRIC_KEYS), r.n_pairs]
+             *(r.metrics[k] for k in METRIC_KEYS), r.n_pairs, r.protocol]
             for r in results
         ],
     )
@@ -168,13 +176,17 @@ def evaluate_pairs(
     dataset: str,
     non_occluded: bool = False,
     on_prediction: PredictionHook | None = None,
+    *,
+    exclude_beyond_max_disp: bool = False,
 ) -> EvaluationResult:
     """Predict every pair with ``checkpoint`` and pool its errors against the ground truth.
 
-    Ground truth at or beyond the network's ``max_disp`` is excluded (the project's valid-pixel
-    convention). ``on_prediction`` lets the caller reuse each prediction (curves, figures).
+    Every valid ground-truth pixel is scored, as the benchmarks' own protocols do; with
+    ``exclude_beyond_max_disp`` ground truth at or beyond the network's ``max_disp`` is left out
+    (errors on a subset, not comparable to published figures). ``on_prediction`` lets the caller
+    reuse each prediction (curves, figures).
     """
-    max_disp = _max_disp(checkpoint)
+    max_disp = _max_disp(checkpoint) if exclude_beyond_max_disp else None
     total = ErrorCounts()
     rows = []
     for pair in tqdm(pairs, desc=f"evaluate {dataset}", unit="pair", disable=None):
@@ -207,6 +219,7 @@ def evaluate_checkpoint(
     data_root: str | os.PathLike[str],
     device: str | torch.device = "auto",
     non_occluded: bool = False,
+    exclude_beyond_max_disp: bool = False,
 ) -> EvaluationResult:
     """Evaluate one checkpoint on one labelled dataset spec (``middlebury:DIR``, ``kitti2015:DIR``…).
 
@@ -216,4 +229,5 @@ def evaluate_checkpoint(
     torch_device = resolve_device(device) if isinstance(device, str) else device
     pairs = pairs_with_ground_truth(spec, data_root)
     checkpoint = load_checkpoint(checkpoint_path, torch_device)
-    return evaluate_pairs(checkpoint, pairs, torch_device, spec, non_occluded)
+    return evaluate_pairs(checkpoint, pairs, torch_device, spec, non_occluded,
+                          exclude_beyond_max_disp=exclude_beyond_max_disp)

@@ -19,14 +19,16 @@ import pandas as pd
 
 from ucfnet.errors import ConfigError
 from ucfnet.metrics import D1_ABSOLUTE, D1_RELATIVE, disparity_metrics, valid_ground_truth
-from ucfnet.pseudo_labels.filters import keep_below, label_quality
+from ucfnet.pseudo_labels.filters import keep_below, label_quality, sgbm_area_mask, sgbm_lrc_mask
 
 METRICS = {"d1": "d1_all", "bad2": "bad2"}
 BAD2_THRESHOLD = 2.0
 DEFAULT_STEPS = 20
 
 #: the threshold-ablation table rows of the paper
+#: the thresholds of the paper's grid (pixel, area) and of the classical proxy filters beside them
 PAPER_SWEEPS = {"pixel": (0.7, 0.8, 0.9, 1.0), "area": (0.1, 0.2, 0.3, 0.4, 0.5)}
+PROXY_SWEEPS = {"sgbm": (0.5, 1.0, 2.0), "sgbm_area": (0.1, 0.2, 0.3, 0.4, 0.5)}
 
 
 @dataclass
@@ -124,6 +126,27 @@ def threshold_sweep(
     rows = []
     for threshold in thresholds:
         label = np.where(keep_below(pred, uncertainty, threshold), pred, 0)
+        quality = label_quality(label, gt)
+        rows.append({"threshold": float(threshold), "density": quality["density"],
+                     "label_d1_all": quality["label_d1_all"], "label_epe": quality["label_epe"],
+                     "overlap": quality["overlap"]})
+    return pd.DataFrame(rows)
+
+
+def proxy_sweep(method: str, pred: np.ndarray, gt: np.ndarray, sgbm_pred: np.ndarray, sgbm_discrepancy: np.ndarray,
+                area: np.ndarray | None = None) -> pd.DataFrame:
+    """:func:`threshold_sweep` for the ``sgbm`` and ``sgbm_area`` filters (:data:`PROXY_SWEEPS`), on
+    pooled pixels: ``sgbm`` labels with SGBM's disparity, ``sgbm_area`` with the network's."""
+    pred, gt, sgbm_pred, sgbm_discrepancy = (np.asarray(a, dtype=np.float32)
+                                             for a in (pred, gt, sgbm_pred, sgbm_discrepancy))
+    rows = []
+    for threshold in PROXY_SWEEPS[method]:
+        if method == "sgbm":
+            label = np.where(sgbm_lrc_mask(sgbm_pred, sgbm_discrepancy, threshold), sgbm_pred, 0)
+        else:
+            if area is None:
+                raise ConfigError("the sgbm_area sweep needs the area-level uncertainty of every pixel")
+            label = np.where(sgbm_area_mask(pred, area, sgbm_pred, sgbm_discrepancy, threshold), pred, 0)
         quality = label_quality(label, gt)
         rows.append({"threshold": float(threshold), "density": quality["density"],
                      "label_d1_all": quality["label_d1_all"], "label_epe": quality["label_epe"],

@@ -21,6 +21,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from ucfnet.config import SgbmParams
 from ucfnet.data.formats import read_calib, read_disparity, read_image, write_kitti_disparity
 from ucfnet.data.pairs import StereoPair
 from ucfnet.errors import DatasetError
@@ -29,7 +30,7 @@ from ucfnet.inference.store import file_stem
 from ucfnet.io.atomic import atomic_directory
 from ucfnet.io.checkpoints import Checkpoint
 from ucfnet.mono.depth import EigenMetricsAccumulator, disparity_to_depth
-from ucfnet.pseudo_labels.filters import label_from_prediction
+from ucfnet.pseudo_labels.filters import label_from_prediction, sgbm_for
 
 PathLike = str | os.PathLike[str]
 
@@ -61,6 +62,7 @@ def write_supervision_sets(
     method: str,
     threshold: float,
     device: torch.device,
+    sgbm: SgbmParams | None = None,
 ) -> dict[str, dict[str, Path]]:
     """Predict every pair with ``checkpoint`` and write its filtered and dense disparities as KITTI PNGs.
 
@@ -75,7 +77,7 @@ def write_supervision_sets(
         for pair in tqdm(pairs, desc="mono supervision", unit="pair", disable=None):
             prediction = predict_pair(checkpoint, read_image(pair.left), read_image(pair.right), device)
             stem = f"{file_stem(pair.pair_id)}.png"
-            label = label_from_prediction(prediction, method, threshold)
+            label = label_from_prediction(prediction, method, threshold, sgbm_for(pair, method, sgbm))
             dense = np.clip(prediction.disparity, 0, None)
             write_kitti_disparity(tmp / "dense" / stem, dense)
             paths["dense"][pair.pair_id] = out_dir / "dense" / stem

@@ -1,40 +1,79 @@
-"""Uncertainty filters (paper §3.3): which predicted pixels become pseudo-labels.
+"""Label filters (paper §3.3, and a classical proxy beside them): which pixels become pseudo-labels.
 
-Filters keep a predicted pixel when its uncertainty is below a threshold:
+Each keeps a pixel when a confidence test passes; ``threshold`` is the filter's one knob:
 
-* ``pixel``: σ = √U_pixel < t (paper best t = 0.9),
-* ``area``:  U_area < t (paper best t = 0.2).
+* ``pixel``: σ = √U_pixel < t (paper best t = 0.9). σ is √U of the last cascade stage (the 1/2
+  resolution stage), upsampled and scaled to full-resolution pixels, so t = 0.9 means a spread of
+  0.9 px at input resolution;
+* ``area``: U_area < t (paper best t = 0.2);
+* ``sgbm``: OpenCV SGBM's own disparity where its left-right check agrees within t px (the proxy
+  labels of Tonioni et al. 2017 / Poggi et al. 2021, not the paper's method);
+* ``sgbm_area``: the network's disparity where SGBM passes its left-right check within 1 px *and*
+  the network agrees with SGBM within 1 px, together with every pixel where U_area < t.
+
+The ``sgbm*`` filters need the pair's SGBM result (:func:`ucfnet.pseudo_labels.classical.pair_sgbm`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from ucfnet.config import FILTERS, SgbmParams
+from ucfnet.data.pairs import StereoPair
 from ucfnet.errors import ConfigError
 from ucfnet.inference.store import Prediction
 from ucfnet.metrics import disparity_metrics, valid_ground_truth
+from ucfnet.pseudo_labels.classical import DEFAULT_LRC_THRESHOLD, LRCResult, pair_sgbm
 
-METHODS = ("pixel", "area")
+METHODS = FILTERS
+#: the network and SGBM agree when their disparities differ by at most this many pixels
+AGREEMENT_PX = 1.0
+
+
+def needs_sgbm(method: str) -> bool:
+    """Whether a filter uses the pair's SGBM result."""
+    return method in ("sgbm", "sgbm_area")
+
+
+def sgbm_for(pair: StereoPair, method: str, settings: SgbmParams | None) -> LRCResult | None:
+    """The pair's SGBM result when ``method`` needs one (read and matched now), else None."""
+    if not needs_sgbm(method):
+        return None
+    settings = settings or SgbmParams()
+    return pair_sgbm(pair, settings.num_disparities, settings.block_size)
 
 
 def check_filter(method: str, threshold: float) -> None:
+    """One ConfigError for an unknown method or a threshold that is not a positive number."""
     if method not in METHODS:
         raise ConfigError(f"filter method {method!r} is unknown (expected one of {', '.join(METHODS)})")
     if not np.isfinite(threshold) or threshold <= 0:
         raise ConfigError(f"filter threshold {threshold!r} for method {method!r} must be a positive number")
 
 
-def filter_uncertainty(prediction: Prediction, method: str) -> np.ndarray:
-    """The uncertainty map a filter thresholds: σ for ``pixel``, the area probability for ``area``."""
+def _area_map(prediction: Prediction, method: str) -> np.ndarray:
+    if prediction.area is None:
+        raise ConfigError(
+            f"filter method {method!r} needs an area-level uncertainty map, but the prediction has none"
+            " (the checkpoint that made it has no area net); use method 'pixel' or 'sgbm', or train area_net"
+        )
+    return prediction.area
+
+
+def _need_sgbm(method: str, sgbm: LRCResult | None) -> LRCResult:
+    if sgbm is None:
+        raise ConfigError(f"filter method {method!r} needs the pair's SGBM result; none was given")
+    return sgbm
+
+
+def filter_uncertainty(prediction: Prediction, method: str, sgbm: LRCResult | None = None) -> np.ndarray:
+    """The map a filter thresholds: σ, the area probability, or SGBM's LRC discrepancy (px)."""
     if method == "pixel":
         return prediction.sigma
-    if method == "area":
-        if prediction.area is None:
-            raise ConfigError(
-                "filter method 'area' needs an area-level uncertainty map, but the prediction has none"
-                " (the checkpoint that made it has no area net); use method 'pixel' or train area_net"
-            )
-        return prediction.area
+    if method in ("area", "sgbm_area"):
+        return _area_map(prediction, method)
+    if method == "sgbm":
+        return _need_sgbm(method, sgbm).discrepancy
     raise ConfigError(f"filter method {method!r} is unknown (expected one of {', '.join(METHODS)})")
 
 
@@ -46,16 +85,41 @@ def keep_below(disparity: np.ndarray, uncertainty: np.ndarray, threshold: float)
         return valid_ground_truth(disparity) & np.isfinite(uncertainty) & (uncertainty < threshold)
 
 
-def filter_mask(prediction: Prediction, method: str, threshold: float) -> np.ndarray:
+def sgbm_lrc_mask(sgbm_disparity: np.ndarray, discrepancy: np.ndarray, threshold: float) -> np.ndarray:
+    """SGBM pixels (not holes) whose left-right discrepancy is at most ``threshold`` px."""
+    with np.errstate(invalid="ignore"):
+        return valid_ground_truth(np.asarray(sgbm_disparity)) & (np.asarray(discrepancy) <= threshold)
+
+
+def sgbm_area_mask(disparity: np.ndarray, area: np.ndarray, sgbm_disparity: np.ndarray, discrepancy: np.ndarray,
+                   threshold: float) -> np.ndarray:
+    """``sgbm_area``: (SGBM passes LRC within 1 px and the network agrees within 1 px) or U_area < t."""
+    disparity = np.asarray(disparity, dtype=np.float32)
+    agrees = sgbm_lrc_mask(sgbm_disparity, discrepancy, DEFAULT_LRC_THRESHOLD) & valid_ground_truth(disparity)
+    with np.errstate(invalid="ignore"):
+        agrees &= np.abs(disparity - np.asarray(sgbm_disparity, dtype=np.float32)) <= AGREEMENT_PX
+    return agrees | keep_below(disparity, area, threshold)
+
+
+def filter_mask(prediction: Prediction, method: str, threshold: float, sgbm: LRCResult | None = None) -> np.ndarray:
     """Boolean H×W mask of the pixels the filter keeps as pseudo-labels."""
     check_filter(method, threshold)
+    if method == "sgbm":
+        proxy = _need_sgbm(method, sgbm)
+        return sgbm_lrc_mask(proxy.disparity, proxy.discrepancy, threshold)
+    if method == "sgbm_area":
+        proxy = _need_sgbm(method, sgbm)
+        return sgbm_area_mask(prediction.disparity, _area_map(prediction, method), proxy.disparity,
+                              proxy.discrepancy, threshold)
     return keep_below(prediction.disparity, filter_uncertainty(prediction, method), threshold)
 
 
-def label_from_prediction(prediction: Prediction, method: str, threshold: float) -> np.ndarray:
-    """The sparse pseudo-label: float32 H×W, predicted disparity where kept, 0 = no label."""
-    mask = filter_mask(prediction, method, threshold)
-    return np.where(mask, prediction.disparity, 0).astype(np.float32)
+def label_from_prediction(prediction: Prediction, method: str, threshold: float,
+                          sgbm: LRCResult | None = None) -> np.ndarray:
+    """The sparse pseudo-label: float32 H×W, 0 = no label; SGBM's disparity for ``sgbm``, else the network's."""
+    mask = filter_mask(prediction, method, threshold, sgbm)
+    source = _need_sgbm(method, sgbm).disparity if method == "sgbm" else prediction.disparity
+    return np.where(mask, source, 0).astype(np.float32)
 
 
 def label_quality(label: np.ndarray, ground_truth: np.ndarray | None) -> dict[str, float]:

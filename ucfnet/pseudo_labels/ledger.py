@@ -51,7 +51,7 @@ def prediction_metrics(
 ) -> dict[str, dict[str, float]]:
     """Pooled EPE / D1 / bad-k of a prediction store against ground truth, per dataset name.
 
-    Ground truth at or beyond ``max_disp`` (the network's range) is not scored, as in evaluate.
+    With ``max_disp`` (evaluate's ``exclude_beyond_max_disp``), ground truth at or beyond it is not scored.
     Pairs without ground truth are skipped; a dataset with none is absent from the result.
     """
     predictions_dir = Path(predictions_dir)

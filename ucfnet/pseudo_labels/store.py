@@ -23,13 +23,20 @@ import pandas as pd
 import pyarrow as pa
 from tqdm import tqdm
 
+from ucfnet.config import SgbmParams
 from ucfnet.data.formats import KITTI_SCALE, read_disparity, write_kitti_disparity
 from ucfnet.data.pairs import StereoPair
 from ucfnet.errors import InputFileError
 from ucfnet.inference.store import file_stem, read_prediction, read_prediction_table
 from ucfnet.io.atomic import atomic_directory
 from ucfnet.io.tables import read_table, write_rows
-from ucfnet.pseudo_labels.filters import check_filter, filter_uncertainty, label_from_prediction, label_quality
+from ucfnet.pseudo_labels.filters import (
+    check_filter,
+    filter_uncertainty,
+    label_from_prediction,
+    label_quality,
+    sgbm_for,
+)
 
 PathLike = str | os.PathLike[str]
 
@@ -94,6 +101,7 @@ def write_round_labels(
     round_name: str,
     model_checksum: str,
     params_hash: str,
+    sgbm: SgbmParams | None = None,
 ) -> pd.DataFrame:
     """Filter every pair's prediction into a KITTI PNG pseudo-label and write the round's store.
 
@@ -116,8 +124,9 @@ def write_round_labels(
         for pair in tqdm(pairs, desc=f"labels {round_name}", unit="pair", disable=None):
             npz_path = predictions_dir / npz_of[pair.pair_id]
             prediction = read_prediction(npz_path)
-            uncertainty = filter_uncertainty(prediction, method)
-            label = label_from_prediction(prediction, method, threshold)
+            proxy = sgbm_for(pair, method, sgbm)
+            uncertainty = filter_uncertainty(prediction, method, proxy)
+            label = label_from_prediction(prediction, method, threshold, proxy)
             label, n_clipped = _as_stored(label)
             name = f"{file_stem(pair.pair_id)}.png"
             write_kitti_disparity(tmp / name, label)

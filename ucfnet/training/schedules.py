@@ -9,6 +9,7 @@ a phase's length, so the paper's "halve after epochs 10, 12, 14 of 15" scales to
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -67,9 +68,17 @@ class LoopOptions:
     @classmethod
     def from_params(cls, common: CommonParams, batch_size: int, checkpoint_every: int = 100,
                     num_workers: int = 0) -> LoopOptions:
-        """The training-loop options of a stage from the common params."""
-        return cls(seed=common.seed, batch_size=batch_size, device=common.device, amp=common.mixed_precision,
-                   checkpoint_every=checkpoint_every, num_workers=num_workers)
+        """The training-loop options of a stage from the common params.
+
+        ``batch_size`` in params is the global batch: under ``torchrun`` each of the ``WORLD_SIZE``
+        processes takes ``batch_size / WORLD_SIZE`` items a step.
+        """
+        world = int(os.environ.get("WORLD_SIZE", "1"))
+        if batch_size % world:
+            raise ConfigError(f"batch_size {batch_size} (the global batch) is not divisible by the {world} "
+                              "processes torchrun started; pick a multiple of WORLD_SIZE")
+        return cls(seed=common.seed, batch_size=batch_size // world, device=common.device,
+                   amp=common.mixed_precision, checkpoint_every=checkpoint_every, num_workers=num_workers)
 
 
 @dataclass(frozen=True)
@@ -86,7 +95,8 @@ class PretrainSchedule:
     lr: float
     refine_lr: float
     stage_weights: Mapping[str, float]
-    milestones: tuple[float, ...] = ()
+    #: the Mish phase's decay points (the paper's "down-scaled by 2 after epochs 10, 12, 14" of 15)
+    mish_milestones: tuple[float, ...] = ()
     gamma: float = LR_DECAY
 
     @classmethod
@@ -96,6 +106,7 @@ class PretrainSchedule:
             mish_steps=_steps(section.mish_epochs, n_items, section.batch_size),
             refine_steps=_steps(section.refine_epochs, n_items, section.batch_size) if refinement else 0,
             lr=section.lr, refine_lr=section.refine_lr, stage_weights=dict(section.loss_weights),
+            mish_milestones=tuple(section.mish_milestones),
         )
 
 

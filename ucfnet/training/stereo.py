@@ -98,12 +98,11 @@ def pretrain(
     """Pre-train ``model`` (``UCFNet``) on source items with ground truth: ReLU, Mish, refinement."""
     final_activation = "mish" if schedule.mish_steps else ("relu" if schedule.relu_steps else None)
     phases = [
-        _trunk_phase("relu", model, schedule.relu_steps, schedule.lr, schedule.stage_weights,
-                     schedule.milestones, schedule.gamma, "relu"),
+        _trunk_phase("relu", model, schedule.relu_steps, schedule.lr, schedule.stage_weights, (),
+                     schedule.gamma, "relu"),
         _trunk_phase("mish", model, schedule.mish_steps, schedule.lr, schedule.stage_weights,
-                     schedule.milestones, schedule.gamma, "mish"),
-        _refine_phase(model, schedule.refine_steps, schedule.refine_lr, schedule.milestones, schedule.gamma,
-                      final_activation),
+                     schedule.mish_milestones, schedule.gamma, "mish"),
+        _refine_phase(model, schedule.refine_steps, schedule.refine_lr, (), schedule.gamma, final_activation),
     ]
     return train({"stereo": model}, phases, dataset, options, checkpoint=checkpoint, live_dir=live_dir,
                  meta=meta, fingerprint={"stage_weights": dict(schedule.stage_weights)},
