@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ucfnet.errors import ConfigError
 
@@ -24,6 +24,16 @@ NonNegativeInt = Annotated[int, Field(ge=0)]
 PositiveFloat = Annotated[float, Field(gt=0)]
 Fraction = Annotated[float, Field(gt=0, lt=1)]
 CropSize = tuple[PositiveInt, PositiveInt]
+
+
+def _increasing(value: tuple[float, ...]) -> tuple[float, ...]:
+    if list(value) != sorted(value):
+        raise ValueError(f"milestones must increase (got {list(value)})")
+    return value
+
+
+#: learning-rate decay points, increasing fractions of a phase
+Milestones = Annotated[tuple[Fraction, ...], AfterValidator(_increasing)]
 
 ROUND_NAME = re.compile(r"^r[1-9][0-9]*$")
 STAGE_NAMES = ("stage3", "stage2", "stage1", "refined")
@@ -98,7 +108,7 @@ class PretrainParams(Section):
     refine_epochs: NonNegativeInt = 20
     refine_lr: PositiveFloat = 1e-4
     # lr halved at these fractions of the Mish phase (paper: after epochs 10, 12, 14 of its 15)
-    mish_milestones: tuple[Fraction, ...] = (10 / 15, 12 / 15, 14 / 15)
+    mish_milestones: Milestones = (10 / 15, 12 / 15, 14 / 15)
     loss_weights: dict[str, Annotated[float, Field(ge=0)]] = Field(
         default_factory=lambda: {"stage3": 0.5, "stage2": 0.7, "stage1": 1.0, "refined": 1.0}
     )
@@ -115,13 +125,6 @@ class PretrainParams(Section):
             raise ValueError(f"expected a weight for at least one of {list(STAGE_NAMES)}")
         return value
 
-    @field_validator("mish_milestones")
-    @classmethod
-    def _increasing_milestones(cls, value: tuple[float, ...]) -> tuple[float, ...]:
-        if list(value) != sorted(value):
-            raise ValueError(f"milestones must increase (got {list(value)})")
-        return value
-
     @model_validator(mode="after")
     def _some_training(self) -> PretrainParams:
         if self.relu_epochs + self.mish_epochs + self.refine_epochs == 0:
@@ -135,16 +138,10 @@ class AreaNetParams(Section):
     batch_size: PositiveInt = 16  # global (all processes together under torchrun)
     epochs: PositiveInt = 15
     lr: PositiveFloat = 1e-3
-    milestones: tuple[Fraction, ...] = (10 / 15, 12 / 15, 14 / 15)
+    milestones: Milestones = (10 / 15, 12 / 15, 14 / 15)
     delta: PositiveFloat = 1.0
     checkpoint_every: PositiveInt = 200
 
-    @field_validator("milestones")
-    @classmethod
-    def _increasing(cls, value: tuple[float, ...]) -> tuple[float, ...]:
-        if list(value) != sorted(value):
-            raise ValueError(f"milestones must increase (got {list(value)})")
-        return value
 
 
 #: label sources a round can filter with: the paper's two, and the classical proxy beside them

@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from ucfnet.errors import InputFileError
+from ucfnet.io.tables import read_table
 
 PathLike = str | os.PathLike[str]
 
@@ -91,13 +91,4 @@ def read_prediction(path: PathLike) -> Prediction:
 
 def read_prediction_table(predictions_dir: PathLike) -> pd.DataFrame:
     """Read and validate ``predictions.parquet`` of a prediction store."""
-    path = Path(predictions_dir) / PREDICTIONS_TABLE
-    if not path.is_file():
-        raise InputFileError(f"{path}: file not found (expected a prediction store written by predict_pairs)")
-    try:
-        table = pq.read_table(path)
-    except (pa.ArrowException, OSError) as error:
-        raise InputFileError(f"{path}: unreadable Parquet ({error})") from error
-    if not table.schema.equals(PREDICTION_SCHEMA):
-        raise InputFileError(f"{path}: schema {table.schema} differs from the prediction store schema")
-    return table.to_pandas()
+    return read_table(Path(predictions_dir) / PREDICTIONS_TABLE, PREDICTION_SCHEMA, "prediction store").to_pandas()
