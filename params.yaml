@@ -78,7 +78,8 @@ rounds:
     batch_size: 2
   r2:
     predict_model: runs/rounds/r1/model.pt
-    init_model: runs/area_net/model.pt   # the pre-trained model again, on round 1's labels (the paper's reading)
+    init_model: runs/rounds/r1/model.pt  # round 1's model trained on; measured better here than the paper's
+                                         # reading (the pre-trained model again, params/paper.yaml): docs/results.md
     filter: sgbm_area     # SGBM-LRC pixels the round-1 model agrees with (1 px), and every pixel with U_area < t
     threshold: 0.4
     epochs: 12
