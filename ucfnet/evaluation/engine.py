@@ -20,10 +20,10 @@ import pandas as pd
 from ucfnet.colorize import colorize_disparity, colorize_error, colorize_uncertainty
 from ucfnet.data.formats import read_disparity
 from ucfnet.data.pairs import StereoPair
-from ucfnet.errors import CheckpointError, ConfigError, InputFileError
+from ucfnet.errors import CheckpointError, InputFileError
 from ucfnet.evaluation.baselines import network_lrc
 from ucfnet.evaluation.figures import Panel, example_grid, rounds_figure, sparsification_figure
-from ucfnet.evaluation.inputs import SOURCE_LABELS, EvaluationInputs, RoundInputs, SparsificationSettings
+from ucfnet.evaluation.inputs import SOURCE_LABELS, EvaluationInputs, RoundInputs
 from ucfnet.evaluation.report import (
     METRIC_LABELS,
     Figure,
@@ -51,7 +51,7 @@ from ucfnet.io.atomic import atomic_directory, atomic_write_text
 from ucfnet.io.checkpoints import load_checkpoint
 from ucfnet.io.jsonio import write_json
 from ucfnet.metrics import ErrorCounts, error_counts, headline_metric, valid_ground_truth
-from ucfnet.pseudo_labels.classical import sgbm_disparity
+from ucfnet.pseudo_labels.classical import check_sgbm_fits, sgbm_disparity
 from ucfnet.pseudo_labels.store import read_label_table
 from ucfnet.runtime.devices import resolve_device
 
@@ -117,15 +117,6 @@ class _PixelPool:
             rows += [[method, row.threshold, row.label_d1_all, row.label_epe, 100 * row.density, 100 * row.overlap]
                      for row in sweep.itertuples(index=False)]
         return rows
-
-
-def _check_sgbm_fits(settings: SparsificationSettings, pair: StereoPair) -> None:
-    # OpenCV refuses (with an opaque message) images not wider than its disparity range.
-    if pair.width - settings.sgbm_num_disparities <= settings.sgbm_block_size // 2:
-        raise ConfigError(
-            f"evaluate.sgbm_num_disparities={settings.sgbm_num_disparities} is too large for {pair.left}"
-            f" ({pair.width} px wide); SGBM needs width − num_disparities > block_size/2"
-        )
 
 
 def _model_for_round(models: Mapping[str, Path], round_name: str) -> str | None:
@@ -315,7 +306,7 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
                 if settings.lrc:
                     pool.add("lrc", network_lrc(checkpoint, left, right, device).discrepancy[valid])
                 if settings.sgbm:
-                    _check_sgbm_fits(settings, pair)
+                    check_sgbm_fits(pair, settings.sgbm_num_disparities, settings.sgbm_block_size)
                     sgbm = sgbm_disparity(left, right, settings.sgbm_num_disparities, settings.sgbm_block_size)
                     pool.sgbm_pred.append(sgbm.disparity[valid])
                     pool.add("sgbm_lrc", sgbm.discrepancy[valid])

@@ -132,12 +132,16 @@ def sgbm_disparity(
     return LRCResult(disparity, right_disparity, lrc_discrepancy(disparity, right_disparity))
 
 
+def check_sgbm_fits(pair: StereoPair, num_disparities: int, block_size: int) -> None:
+    """OpenCV refuses (with an opaque message) images not wider than its disparity range: say so first."""
+    if pair.width - num_disparities <= block_size // 2:
+        raise ConfigError(
+            f"sgbm.num_disparities={num_disparities} is too large for {pair.left} ({pair.width} px wide);"
+            " SGBM needs width − num_disparities > block_size/2"
+        )
+
+
 def pair_sgbm(pair: StereoPair, num_disparities: int, block_size: int) -> LRCResult:
     """SGBM with its left-right check on one pair's images (read from disk)."""
-    left, right = read_image(pair.left), read_image(pair.right)
-    if left.shape[1] - num_disparities <= block_size // 2:
-        raise ConfigError(
-            f"sgbm.num_disparities={num_disparities} is too large for {pair.left} ({left.shape[1]} px wide);"
-            " lower it below the image width"
-        )
-    return sgbm_disparity(left, right, num_disparities, block_size)
+    check_sgbm_fits(pair, num_disparities, block_size)
+    return sgbm_disparity(read_image(pair.left), read_image(pair.right), num_disparities, block_size)
