@@ -17,6 +17,7 @@ stages:
       - ucfnet/data/prepare.py
       - ucfnet/data/specs.py
       - ucfnet/data/synthetic.py
+      - ucfnet/data/textures.py
       - ucfnet/errors.py
       - ucfnet/io/__init__.py
       - ucfnet/io/atomic.py
@@ -51,6 +52,7 @@ stages:
       - ucfnet/data/prepare.py
       - ucfnet/data/specs.py
       - ucfnet/data/synthetic.py
+      - ucfnet/data/textures.py
       - ucfnet/errors.py
       - ucfnet/io/__init__.py
       - ucfnet/io/atomic.py
@@ -86,9 +88,12 @@ stages:
       - ucfnet/data/__init__.py
       - ucfnet/data/augment.py
       - ucfnet/data/formats.py
+      - ucfnet/data/generated.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
       - ucfnet/data/specs.py
+      - ucfnet/data/synthetic.py
+      - ucfnet/data/textures.py
       - ucfnet/data/torch_datasets.py
       - ucfnet/errors.py
       - ucfnet/io/__init__.py
@@ -114,6 +119,7 @@ stages:
       - common
       - model
       - pretrain
+      - prepare.source            # pretrain.scenes generated: the domain its fresh scenes come from
     outs:
       - runs/pretrain/model.pt:
           persist: true
@@ -479,6 +485,8 @@ stages:
     metrics:
       - metrics/evaluate.json:
           cache: false
+      - metrics/sparsification.json:   # AUC per target and uncertainty source
+          cache: false
     plots:
       - plots:
           cache: false
@@ -492,10 +500,14 @@ plots:
       x: fraction_removed
       y:
         plots/sparsification_middlebury-motorcycle.csv: [u_pixel, u_area, lrc, sgbm_lrc, oracle]
+  - Sparsification, held-out synthetic domain (D1 % of the pixels kept):
+      x: fraction_removed
+      y:
+        plots/sparsification_synthetic-holdout.csv: [u_pixel, u_area, lrc, sgbm_lrc, oracle]
   - Target D1 per round:
       x: round_index
       y:
-        plots/rounds.csv: [synthetic-target, middlebury-motorcycle]
+        plots/rounds.csv: [synthetic-target, middlebury-motorcycle, synthetic-holdout]
   - Training loss (pretrain):
       x: step
       y:

@@ -22,6 +22,13 @@ prepare:
     max_disparity: 48.0
     seed: 2
     grayscale: false
+  holdout:              # evaluation only, no choice is tuned on it (own textures, vignetting, JPEG)
+    n_pairs: 20
+    height: 192
+    width: 384
+    min_disparity: 3.0
+    max_disparity: 56.0
+    seed: 3
 
 model:
   max_disp: 64          # paper: 256
@@ -34,11 +41,12 @@ area_model:
 
 pretrain:
   dataset: synthetic-source
+  scenes: generated     # a fresh scene of prepare.source's domain for every sample (paper: fixed SceneFlow)
   crop: [128, 256]
   batch_size: 2
   lr: 0.001
-  relu_epochs: 7        # switch training: ReLU first (paper 20) …
-  mish_epochs: 5        # … then Mish (paper 15)
+  relu_epochs: 6        # switch training: ReLU first (paper 20) …
+  mish_epochs: 4        # … then Mish (paper 15); 11 epochs of fresh scenes ≈ the wall time of 13 fixed ones
   refine_epochs: 1      # refinement alone, trunk frozen (paper 20)
   refine_lr: 0.0001
   mish_milestones: []  # no decay in this short run (paper: [0.6667, 0.8, 0.9333])
@@ -68,7 +76,7 @@ rounds:
     filter: sgbm          # SGBM pixels that pass its left-right check within t px: the classical proxy
                           # (not the paper's; paper: area, U_area < 0.2 — params/paper.yaml, docs/training.md)
     threshold: 1.0
-    epochs: 12            # trunk, refinement frozen (paper 50 at lr 1e-3)
+    epochs: 14            # trunk, refinement frozen (paper 50 at lr 1e-3)
     lr: 0.0005
     refine_epochs: 1      # refinement alone (paper 50, lr 1e-4)
     refine_lr: 0.0001
@@ -107,7 +115,7 @@ mono:
   compare: true         # also train on ground truth and on dense predictions (the paper's comparison)
 
 evaluate:
-  targets: [synthetic-target, middlebury-motorcycle]
+  targets: [synthetic-target, middlebury-motorcycle, synthetic-holdout]
   sparsification_step: 0.05
   exclude_beyond_max_disp: false  # true: score only ground truth below model.max_disp (not comparable to benchmarks)
 

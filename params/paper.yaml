@@ -25,6 +25,13 @@ prepare:
     max_disparity: 96.0
     seed: 2
     grayscale: false
+  holdout:              # evaluation only, no choice is tuned on it (own textures, vignetting, JPEG)
+    n_pairs: 100
+    height: 384
+    width: 768
+    min_disparity: 3.0
+    max_disparity: 120.0
+    seed: 3
 
 model:
   max_disp: 256
@@ -37,6 +44,7 @@ area_model:
 
 pretrain:
   dataset: synthetic-source   # e.g. sceneflow:/data/SceneFlow
+  scenes: fixed               # the pairs of `dataset`, as the paper trains on SceneFlow
   crop: [256, 512]
   batch_size: 16
   lr: 0.001
@@ -108,7 +116,7 @@ mono:
   compare: true         # also train on ground truth and on dense predictions (the paper's comparison)
 
 evaluate:
-  targets: [synthetic-target, middlebury-motorcycle]
+  targets: [synthetic-target, middlebury-motorcycle, synthetic-holdout]
   sparsification_step: 0.05
   exclude_beyond_max_disp: false  # true: score only ground truth below model.max_disp (not comparable to benchmarks)
 

@@ -45,6 +45,7 @@ def main() -> None:
     run_evaluation(inputs, out_dir)
     # The small, diffable and committable parts go where DVC and Git readers look for them.
     atomic_copy(out_dir / "metrics.json", METRICS / "evaluate.json")
+    atomic_copy(out_dir / "sparsification.json", METRICS / "sparsification.json")
     _copy_tree(out_dir / "plots", PLOTS_DIR)
     _copy_tree(out_dir / "report", REPORT_DIR)
 

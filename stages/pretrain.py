@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
-from ucfnet.config import params_hash
+from torch.utils.data import Dataset
+
+from ucfnet.config import Params, params_hash
+from ucfnet.data.generated import GeneratedStereoDataset
+from ucfnet.data.pairs import StereoPair
+from ucfnet.data.synthetic import SyntheticSpec
 from ucfnet.io.checkpoints import save_checkpoint
 from ucfnet.io.jsonio import write_json
 from ucfnet.models.stereo.network import UCFNet
@@ -12,6 +17,16 @@ from ucfnet.runtime.resume import finish_training, resume_path
 from ucfnet.runtime.stage import run_stage, start_stage
 from ucfnet.training.schedules import LoopOptions, PretrainSchedule
 from ucfnet.training.stereo import pretrain, stereo_dataset
+
+
+def training_items(params: Params, pairs: list[StereoPair]) -> Dataset:
+    """The fixed pairs of ``pretrain.dataset``, or fresh scenes of the source domain (``pretrain.scenes``)."""
+    section = params.pretrain
+    if section.scenes == "generated":
+        source = SyntheticSpec.from_params(params.prepare.source)
+        return GeneratedStereoDataset(source, "source", section.crop, len(pairs), augment=True,
+                                      seed=params.common.seed)
+    return stereo_dataset(pairs, section.crop, augment=True, seed=params.common.seed)
 
 
 def main() -> None:
@@ -26,7 +41,7 @@ def main() -> None:
     out_dir = RUNS / "pretrain"
     resume = resume_path(out_dir, params_hash(params.model), params_hash(train_params), params.common.seed)
     result = pretrain(
-        model, stereo_dataset(pairs, train_params.crop, augment=True, seed=params.common.seed), schedule,
+        model, training_items(params, pairs), schedule,
         LoopOptions.from_params(params.common, train_params.batch_size, train_params.checkpoint_every,
                                 train_params.num_workers),
         checkpoint=resume, live_dir=out_dir / "live",
@@ -34,6 +49,7 @@ def main() -> None:
     save_checkpoint(out_dir / "model.pt", stereo=model.cpu(), meta={"stage": "pretrain", "steps": result.global_step})
     write_json(METRICS / "pretrain.json", {
         "steps": result.global_step, "final_loss": result.final_loss, "n_pairs": len(pairs),
+        "scenes": train_params.scenes,
     })
     finish_training(resume)
 

@@ -78,6 +78,8 @@ class SyntheticDomainParams(Section):
 class PrepareParams(Section):
     source: SyntheticDomainParams
     target: SyntheticDomainParams
+    #: the held-out evaluation domain (synthetic-holdout); None = not generated
+    holdout: SyntheticDomainParams | None = None
 
 
 class ModelParams(Section):
@@ -100,6 +102,9 @@ class AreaModelParams(Section):
 
 class PretrainParams(Section):
     dataset: str = "synthetic-source"
+    #: fixed = the pairs of `dataset`; generated = a fresh scene of prepare.source's domain for every
+    #: sample, rendered at the crop size (an epoch is as long as `dataset`)
+    scenes: Literal["fixed", "generated"] = "fixed"
     crop: CropSize = (256, 512)
     batch_size: PositiveInt = 16
     lr: PositiveFloat = 1e-3

@@ -49,7 +49,7 @@ def test_right_disparity_is_consistent_with_left():
     np.testing.assert_allclose(scene.right_disparity[rows, match], scene.disparity[rows, cols], atol=0.3)
 
 
-@pytest.mark.parametrize("kind, lo, hi", [("source", 1.0, 30.0), ("target", 4.0, 20.0)])
+@pytest.mark.parametrize("kind, lo, hi", [("source", 1.0, 30.0), ("target", 4.0, 20.0), ("holdout", 3.0, 25.0)])
 def test_disparity_range_and_determinism(kind, lo, hi):
     first = render_scene(scene_rng(7, kind, 2), kind, H, W, lo, hi)
     again = render_scene(scene_rng(7, kind, 2), kind, H, W, lo, hi)
@@ -71,8 +71,8 @@ def test_generated_files_are_byte_identical_for_a_seed(tmp_path):
 
 
 def test_target_domain_differs_from_source():
-    source = [render_scene(scene_rng(0, "source", i), "source", H, W, 1, 30) for i in range(4)]
-    target = [render_scene(scene_rng(0, "target", i), "target", H, W, 1, 30) for i in range(4)]
+    source = [render_scene(scene_rng(0, "source", i), "source", H, W, 1, 30) for i in range(8)]
+    target = [render_scene(scene_rng(0, "target", i), "target", H, W, 1, 30) for i in range(8)]
 
     def warp_error(scene):  # sensor noise, blur and exposure jitter break exact photo-consistency
         error = np.abs(_warp_right_to_left(scene.right, scene.disparity) - scene.left).mean(axis=2)
@@ -203,3 +203,27 @@ def test_builtin_missing_ground_truth_is_an_error(tmp_path):
     with pytest.raises(InputFileError, match="ground truth") as info:
         resolve_dataset("synthetic-source", tmp_path)
     assert str(gt) in str(info.value)
+
+
+def test_holdout_domain_is_compressed_and_vignetted():
+    scenes = [render_scene(scene_rng(0, "holdout", i), "holdout", H, W, 3, 25) for i in range(3)]
+    for scene in scenes:
+        # JPEG: every value is a multiple of 1/255 (the decoded 8-bit image)
+        np.testing.assert_allclose(scene.left * 255, np.round(scene.left * 255), atol=1e-3)
+        assert scene.left.shape == (H, W, 3)
+    corners = np.mean([s.left[[0, 0, -1, -1], [0, -1, 0, -1]].mean() for s in scenes])
+    centre = np.mean([s.left[H // 2 - 4:H // 2 + 4, W // 2 - 8:W // 2 + 8].mean() for s in scenes])
+    assert corners < centre
+
+
+def test_ground_plane_probability_gives_scenes_with_and_without_ground():
+    # A ground plane makes the bottom row the nearest (largest-disparity) band of the background.
+    bottoms = [render_scene(scene_rng(1, "source", i), "source", H, W, 1, 30).disparity[-1].min()
+               for i in range(12)]
+    assert min(bottoms) < 12 < max(bottoms)
+
+
+def test_another_stream_never_repeats_the_written_pairs():
+    written = render_scene(scene_rng(4, "source", 0), "source", H, W, 1, 30)
+    streamed = render_scene(scene_rng(4, "source", 0, stream=1), "source", H, W, 1, 30)
+    assert not np.array_equal(written.left, streamed.left)

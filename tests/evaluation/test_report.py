@@ -138,3 +138,11 @@ def test_sparsification_and_rounds_figures(tmp_path: Path):
                               {"kitti D1_all (%)": [5.2, 3.64, 3.14], "mb bad-2.0 (%)": [26.0, None, 20.8]}),
                 min_bytes=3_000)
     assert not math.isnan(curves["U_pixel"].auc)
+
+
+def test_cross_domain_table_shows_the_teacher_row_and_the_score_on_its_pixels():
+    metrics = {"mb": {"pretrained": {"d1_all": 20.0, "epe": 3.0, "bad2": 26.0, "bad2_on_sgbm_pixels": 12.0},
+                      "sgbm": {"d1_all": 17.0, "epe": 4.0, "bad2": 18.5, "density": 88.0}}}
+    table = cross_domain_table(metrics, {"mb": "bad2"})
+    assert table.columns[-1] == "mb bad-2.0 on SGBM's pixels (%)"
+    assert table.rows == [["pretrained", 26.0, 20.0, 3.0, 12.0], ["sgbm", 18.5, 17.0, 4.0, None]]

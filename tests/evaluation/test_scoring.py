@@ -210,8 +210,14 @@ def test_run_evaluation_writes_metrics_plots_figures_and_report(middlebury: str,
     summary = run_evaluation(config, out)
 
     metrics = json.loads((out / "metrics.json").read_text())
-    assert list(metrics) == ["mb"] and list(metrics["mb"]) == ["pretrained", "round r1"]
+    assert list(metrics) == ["mb"] and list(metrics["mb"]) == ["pretrained", "round r1", "sgbm"]
     assert metrics["mb"]["pretrained"]["n_pairs"] == 2
+    # The teacher's row: dense (holes are errors) and its density; every model also on SGBM's pixels.
+    sgbm = metrics["mb"]["sgbm"]
+    assert sgbm["n_pairs"] == 2 and 0 < sgbm["density"] <= 100
+    assert sgbm["n_pixels"] == metrics["mb"]["pretrained"]["n_pixels"]
+    for model in ("pretrained", "round r1"):
+        assert 0 <= metrics["mb"][model]["bad2_on_sgbm_pixels"] <= 100
     assert metrics == json.loads(json.dumps(summary["metrics"]))
 
     curves = pd.read_csv(out / "plots" / "sparsification_mb.csv")
@@ -236,7 +242,7 @@ def test_run_evaluation_writes_metrics_plots_figures_and_report(middlebury: str,
         assert png.stat().st_size > 5_000
         image = cv2.imread(str(png))
         assert image is not None and min(image.shape[:2]) > 100
-    assert _table_first_column(report, "Cross-domain and adaptation evaluation") == ["pretrained", "round r1"]
+    assert _table_first_column(report, "Cross-domain and adaptation evaluation") == ["pretrained", "round r1", "sgbm"]
     assert _table_first_column(report, "Pseudo-labels per round") == ["r1"]
     assert _table_first_column(report, "Metrics per round") == ["0", "1"]
     assert _table_first_column(report, "Sparsification AUC") == ["mb"]

@@ -6,6 +6,7 @@ so a killed run leaves the previous version or nothing, never a half-written one
 
     data_root/synthetic/source/<scene>/…      synthetic-source (Middlebury layout)
     data_root/synthetic/target/<scene>/…      synthetic-target
+    data_root/synthetic/holdout/<scene>/…     synthetic-holdout (when prepare.holdout is set)
     data_root/middlebury-motorcycle/motorcycle/…
     data_root/manifests/<name>.parquet        one manifest a dataset spec
 """
@@ -16,7 +17,7 @@ import dataclasses
 import logging
 from pathlib import Path
 
-from ucfnet.config import Params, PrepareParams, SyntheticDomainParams
+from ucfnet.config import Params, PrepareParams
 from ucfnet.data.manifest import write_manifest
 from ucfnet.data.motorcycle import prepare_motorcycle
 from ucfnet.data.pairs import StereoPair
@@ -26,20 +27,14 @@ from ucfnet.data.synthetic import SyntheticSpec, generate_from_spec
 log = logging.getLogger("ucfnet.data.prepare")
 
 
-def synthetic_spec(domain: SyntheticDomainParams) -> SyntheticSpec:
-    """The generator's spec of one synthetic domain, from its validated params section."""
-    return SyntheticSpec(
-        n_pairs=domain.n_pairs, height=domain.height, width=domain.width,
-        min_disparity=domain.min_disparity, max_disparity=domain.max_disparity,
-        seed=domain.seed, grayscale=domain.grayscale,
-    )
-
-
 def prepare_builtin_datasets(prepare: PrepareParams, data_root: Path) -> None:
-    """Generate the synthetic source and target domains and write the real Middlebury motorcycle pair."""
+    """Generate the synthetic domains and write the real Middlebury motorcycle pair."""
     for name, kind, domain in (("synthetic-source", "source", prepare.source),
-                               ("synthetic-target", "target", prepare.target)):
-        scenes = generate_from_spec(builtin_dir(name, data_root), kind, synthetic_spec(domain))
+                               ("synthetic-target", "target", prepare.target),
+                               ("synthetic-holdout", "holdout", prepare.holdout)):
+        if domain is None:
+            continue
+        scenes = generate_from_spec(builtin_dir(name, data_root), kind, SyntheticSpec.from_params(domain))
         log.info("%s: %d pairs of %dx%d", name, len(scenes), domain.height, domain.width)
     prepare_motorcycle(builtin_dir("middlebury-motorcycle", data_root))
 

@@ -15,7 +15,6 @@ from matplotlib.figure import Figure
 
 from ucfnet.io.atomic import atomic_write_bytes
 from ucfnet.config import load_params
-from ucfnet.data.prepare import synthetic_spec
 from ucfnet.data.synthetic import SyntheticSpec, render_scene, scene_rng
 
 
@@ -55,7 +54,7 @@ def main() -> None:
     parser.add_argument("--params", default="params.yaml", help="params file whose prepare section to draw")
     args = parser.parse_args()
     prepare = load_params(args.params).prepare
-    samples_figure(args.out, synthetic_spec(prepare.source), synthetic_spec(prepare.target), rows=args.rows)
+    samples_figure(args.out, SyntheticSpec.from_params(prepare.source), SyntheticSpec.from_params(prepare.target), rows=args.rows)
 
 
 if __name__ == "__main__":

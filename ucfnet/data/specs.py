@@ -11,7 +11,7 @@ Layouts:
   [calib.txt]``.
 * ``pairs:DIR`` — unlabelled ``DIR/left`` and ``DIR/right`` matched by file name; unreadable or
   mismatched files are skipped and recorded as rejected instead of failing the scan.
-* built-ins ``synthetic-source``, ``synthetic-target``, ``middlebury-motorcycle`` — folders under
+* built-ins ``synthetic-source``, ``synthetic-target``, ``synthetic-holdout``, ``middlebury-motorcycle`` — folders under
   ``data_root`` in the Middlebury layout, written by the prepare stage.
 
 A relative DIR is taken relative to the current working directory (the repository root when a
@@ -41,6 +41,7 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".bmp", ".tif", ".tiff")
 BUILTIN_DATASETS = {
     "synthetic-source": (Path("synthetic") / "source", SOURCE_DOMAIN),
     "synthetic-target": (Path("synthetic") / "target", TARGET_DOMAIN),
+    "synthetic-holdout": (Path("synthetic") / "holdout", TARGET_DOMAIN),
     "middlebury-motorcycle": (Path("middlebury-motorcycle"), TARGET_DOMAIN),
 }
 

@@ -1,6 +1,6 @@
-"""Synthetic stereo domains with exact ground truth: a SceneFlow-like source and a shifted target.
+"""Synthetic stereo domains with exact ground truth: a SceneFlow-like source, a shifted target, a held-out third.
 
-A scene is a stack of planar layers (a slanted background plane, for the target a ground plane,
+A scene is a stack of planar layers (a slanted background plane, often a ground plane,
 then textured polygons and ellipses, some slanted), painted far to near. A plane has disparity
 ``d(x, y) = a·x + b·y + c`` in the left view, which is affine, so the right view is rendered
 exactly: right pixel ``x_r`` sees the left point ``x = (x_r + b·y + c) / (1 − a)`` of every layer,
@@ -12,19 +12,22 @@ when the right view shows the same layer at its match (``mask0nocc.png``).
 The domains differ on purpose (the domain gap UCFNet adapts across):
 
 * **source** — colour photographs (astronaut, coffee, chelsea, rocket, …) and procedural noise,
-  stripes and checkers; many objects; clean images; disparity ``min_disparity…max_disparity``.
+  stripes and checkers; many objects; a ground plane in half the scenes, reaching the largest
+  disparities at the bottom row; clean images; disparity ``min_disparity…max_disparity``.
 * **target** — a different photo set (mostly grayscale photos, tinted), a different procedural
   family (fractal plasma, dots, interference waves), a ground plane, fewer and larger objects,
   sensor noise, blur, gamma and exposure changes (slightly different between left and right),
   optional grayscale output, and its own disparity range.
+* **holdout** — an evaluation domain no choice of the project is tuned on: textures of its own
+  (text, a phantom, silhouettes, Voronoi cells, rings), vignetting and JPEG compression.
 
-Everything is drawn from ``numpy.random.default_rng([seed, domain, index])``, so a pair depends
-only on (seed, kind, index) and generation is reproducible bit for bit.
+Textures live in :mod:`ucfnet.data.textures`. Everything is drawn from
+``numpy.random.default_rng([seed, domain, index])`` (:func:`scene_rng`), so a pair depends only on
+(seed, kind, index) and generation is reproducible bit for bit.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 import os
 from dataclasses import dataclass
@@ -32,18 +35,15 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from skimage import data as skdata
 from tqdm import tqdm
 
+from ucfnet.config import SyntheticDomainParams
 from ucfnet.io.atomic import atomic_directory
 from ucfnet.data.formats import Calibration, write_calib, write_image, write_occlusion_mask, write_pfm
+from ucfnet.data.textures import random_texture, texture_affine
 from ucfnet.errors import DatasetError
 
-DOMAIN_KINDS = ("source", "target")
-
-#: longest side photographs are resized to before use as textures
-PHOTO_MAX_SIDE = 512
-PROCEDURAL_SIZE = 256
+DOMAIN_KINDS = ("source", "target", "holdout")
 
 
 @dataclass(frozen=True)
@@ -61,6 +61,13 @@ class SyntheticSpec:
     focal: float | None = None
     baseline_mm: float = 100.0
 
+    @classmethod
+    def from_params(cls, domain: SyntheticDomainParams) -> SyntheticSpec:
+        """The generator's spec of one synthetic domain, from its validated params section."""
+        return cls(n_pairs=domain.n_pairs, height=domain.height, width=domain.width,
+                   min_disparity=domain.min_disparity, max_disparity=domain.max_disparity,
+                   seed=domain.seed, grayscale=domain.grayscale)
+
 
 @dataclass(frozen=True)
 class DomainStyle:
@@ -74,7 +81,8 @@ class DomainStyle:
     object_radius: tuple[float, float]
     slanted_probability: float
     max_slant: float
-    ground_plane: bool
+    #: chance of a ground plane from a horizon down to the image's bottom row
+    ground_probability: float
     tint_photos: bool
     gamma: tuple[float, float]
     exposure: tuple[float, float]
@@ -82,22 +90,39 @@ class DomainStyle:
     stereo_exposure_jitter: float
     blur_sigma: tuple[float, float]
     noise_sigma: tuple[float, float]
+    #: the ground's disparity at the bottom row, as fractions of the disparity range
+    ground_bottom: tuple[float, float] = (0.45, 0.8)
+    #: radial fall-off of brightness at the corners (0 = none), the same lens for both views
+    vignetting: tuple[float, float] = (0.0, 0.0)
+    #: JPEG quality range both views are compressed with; None = lossless
+    jpeg_quality: tuple[int, int] | None = None
 
 
 STYLES = {
     "source": DomainStyle(
-        photos=("astronaut", "coffee", "chelsea", "rocket", "immunohistochemistry", "hubble_deep_field"),
+        photos=("astronaut", "coffee", "chelsea", "rocket", "immunohistochemistry", "hubble_deep_field",
+                "colorwheel", "logo"),
         procedural=("noise", "stripes", "checker"), photo_probability=0.6, n_objects=(10, 20),
-        object_radius=(0.06, 0.28), slanted_probability=0.5, max_slant=0.12, ground_plane=False,
+        object_radius=(0.06, 0.28), slanted_probability=0.5, max_slant=0.12, ground_probability=0.5,
         tint_photos=False, gamma=(1.0, 1.0), exposure=(1.0, 1.0), stereo_exposure_jitter=0.0,
-        blur_sigma=(0.0, 0.0), noise_sigma=(0.0, 0.0),
+        blur_sigma=(0.0, 0.0), noise_sigma=(0.0, 0.0), ground_bottom=(0.5, 1.0),
     ),
     "target": DomainStyle(
         photos=("camera", "coins", "moon", "brick", "grass", "gravel", "page", "clock", "cell", "retina"),
         procedural=("plasma", "dots", "waves"), photo_probability=0.5, n_objects=(4, 10),
-        object_radius=(0.12, 0.4), slanted_probability=0.7, max_slant=0.2, ground_plane=True,
+        object_radius=(0.12, 0.4), slanted_probability=0.7, max_slant=0.2, ground_probability=1.0,
         tint_photos=True, gamma=(0.6, 1.6), exposure=(0.6, 1.4), stereo_exposure_jitter=0.06,
         blur_sigma=(0.3, 1.2), noise_sigma=(0.008, 0.03),
+    ),
+    # Held out: no choice of the project is tuned on it. Textures of its own (text, a phantom,
+    # Voronoi cells, rings), a lens with vignetting, JPEG compression.
+    "holdout": DomainStyle(
+        photos=("text", "shepp_logan_phantom", "horse", "microaneurysms"),
+        procedural=("cells", "rings"), photo_probability=0.35, n_objects=(6, 14),
+        object_radius=(0.08, 0.35), slanted_probability=0.6, max_slant=0.15, ground_probability=0.6,
+        tint_photos=True, gamma=(0.8, 1.3), exposure=(0.7, 1.2), stereo_exposure_jitter=0.03,
+        blur_sigma=(0.0, 0.6), noise_sigma=(0.004, 0.015), ground_bottom=(0.4, 0.9),
+        vignetting=(0.2, 0.5), jpeg_quality=(35, 75),
     ),
 }
 
@@ -122,98 +147,18 @@ class _Layer:
     box: tuple[float, float, float, float] | None = None  # mask's (x0, y0, x1, y1) in the left view
 
 
-# ------------------------------------------------------------------------------- textures
-
-
-@functools.cache
-def _photo(name: str) -> np.ndarray:
-    image = getattr(skdata, name)()
-    if image.dtype == bool:
-        image = image.astype(np.uint8) * 255
-    image = image.astype(np.float32) / (255.0 if image.max() > 1 else 1.0)
-    if image.ndim == 2:
-        image = np.repeat(image[..., None], 3, axis=2)
-    image = np.ascontiguousarray(image[..., :3])
-    scale = PHOTO_MAX_SIDE / max(image.shape[:2])
-    if scale < 1:
-        image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-    return image
-
-
-def _colours(rng: np.random.Generator, n: int) -> np.ndarray:
-    return rng.uniform(0.0, 1.0, size=(n, 3)).astype(np.float32)
-
-
-def _blend(weight: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return (weight[..., None] * a + (1.0 - weight[..., None]) * b).astype(np.float32)
-
-
-def _normalise(x: np.ndarray) -> np.ndarray:
-    lo, hi = float(x.min()), float(x.max())
-    return ((x - lo) / max(hi - lo, 1e-6)).astype(np.float32)
-
-
-def _procedural(rng: np.random.Generator, family: str) -> np.ndarray:
-    n = PROCEDURAL_SIZE
-    ys, xs = np.mgrid[0:n, 0:n].astype(np.float32)
-    c0, c1 = _colours(rng, 2)
-    if family == "noise":
-        noise = rng.normal(size=(n, n, 3)).astype(np.float32)
-        sigma = float(rng.uniform(0.6, 3.0))
-        texture = _normalise(cv2.GaussianBlur(noise, (0, 0), sigma))
-        return (0.5 * texture + 0.5 * _blend(_normalise(noise[..., 0]), c0, c1)).astype(np.float32)
-    if family == "stripes":
-        angle, period = rng.uniform(0, math.pi), rng.uniform(4, 24)
-        phase = (xs * math.cos(angle) + ys * math.sin(angle)) * (2 * math.pi / period)
-        weight = 0.5 + 0.5 * np.sin(phase)
-        return _blend(weight, c0, c1) + rng.normal(0, 0.03, (n, n, 3)).astype(np.float32)
-    if family == "checker":
-        cell = int(rng.integers(4, 24))
-        weight = (((xs // cell) + (ys // cell)) % 2).astype(np.float32)
-        return _blend(weight, c0, c1) + rng.normal(0, 0.03, (n, n, 3)).astype(np.float32)
-    if family == "plasma":
-        # 1/f fractal noise: octaves of upsampled random grids, amplitude halving per octave.
-        plasma = np.zeros((n, n, 3), np.float32)
-        for octave in range(1, 7):
-            grid = rng.normal(size=(2 ** octave, 2 ** octave, 3)).astype(np.float32)
-            plasma += cv2.resize(grid, (n, n), interpolation=cv2.INTER_CUBIC) / 2 ** octave
-        return _normalise(plasma)
-    if family == "dots":
-        texture = np.empty((n, n, 3), np.float32)
-        texture[:] = c0
-        count = int(rng.integers(40, 160))
-        centres = rng.integers(0, n, size=(count, 2))
-        radii = rng.integers(2, 14, size=count)
-        for (cx, cy), radius, colour in zip(centres, radii, _colours(rng, count)):
-            cv2.circle(texture, (int(cx), int(cy)), int(radius), colour.tolist(), -1, cv2.LINE_AA)
-        return texture
-    if family == "waves":
-        field = np.zeros((n, n), np.float32)
-        for _ in range(3):
-            angle, period = rng.uniform(0, math.pi), rng.uniform(6, 40)
-            field += np.sin((xs * math.cos(angle) + ys * math.sin(angle)) * (2 * math.pi / period))
-        return _blend(_normalise(field), c0, c1)
-    raise ValueError(f"unknown procedural texture family {family!r}")
+# ------------------------------------------------------------------------------- geometry
 
 
 def _texture(rng: np.random.Generator, style: DomainStyle) -> np.ndarray:
-    if rng.uniform() < style.photo_probability:
-        photo = _photo(str(rng.choice(style.photos)))
-        if style.tint_photos:
-            photo = photo * rng.uniform(0.4, 1.0, size=3).astype(np.float32)
-        return photo
-    return np.clip(_procedural(rng, str(rng.choice(style.procedural))), 0.0, 1.0)
+    return random_texture(rng, style.photos, style.procedural, style.photo_probability, style.tint_photos)
 
 
-def _texture_affine(rng: np.random.Generator, texture: np.ndarray) -> np.ndarray:
-    """Random rotation, scale and offset from image coordinates into a texture."""
-    angle, scale = rng.uniform(-math.pi, math.pi), math.exp(rng.uniform(math.log(0.5), math.log(2.0)))
-    cos, sin = math.cos(angle) * scale, math.sin(angle) * scale
-    offset = rng.uniform(0, 1, size=2) * np.array(texture.shape[1::-1])
-    return np.array([[cos, -sin, offset[0]], [sin, cos, offset[1]]], dtype=np.float64)
-
-
-# ------------------------------------------------------------------------------- geometry
+def _chance(rng: np.random.Generator, probability: float) -> bool:
+    """True with ``probability``; draws from ``rng`` only when the outcome is not certain."""
+    if probability <= 0 or probability >= 1:
+        return probability >= 1
+    return bool(rng.uniform() < probability)
 
 
 def _fit_plane(rng: np.random.Generator, centre_d: float, slant: float, box: tuple[float, float, float, float],
@@ -267,18 +212,18 @@ def _scene_layers(rng: np.random.Generator, style: DomainStyle, height: int, wid
     layers = []
     background_d = rng.uniform(lo, lo + 0.2 * (hi - lo))
     texture = _texture(rng, style)
-    layers.append(_Layer(texture, _texture_affine(rng, texture),
+    layers.append(_Layer(texture, texture_affine(rng, texture),
                          _fit_plane(rng, background_d, 0.02, full_box, (lo, lo + 0.35 * (hi - lo))), None))
     ground: tuple[float, float, float] | None = None
-    if style.ground_plane:
+    if _chance(rng, style.ground_probability):
         horizon = rng.uniform(0.35, 0.6) * height
-        bottom_d = rng.uniform(lo + 0.45 * (hi - lo), lo + 0.8 * (hi - lo))
+        bottom_d = lo + rng.uniform(*style.ground_bottom) * (hi - lo)
         b = (bottom_d - background_d) / max(height - 1 - horizon, 1.0)
         ground = (0.0, float(b), float(background_d - b * horizon))
         mask = np.zeros((height, canvas_width), np.float32)
         mask[math.ceil(horizon):] = 1.0
         texture = _texture(rng, style)
-        layers.append(_Layer(texture, _texture_affine(rng, texture), ground, mask))
+        layers.append(_Layer(texture, texture_affine(rng, texture), ground, mask))
     n_objects = int(rng.integers(style.n_objects[0], style.n_objects[1] + 1))
     objects = []
     for _ in range(n_objects):
@@ -293,7 +238,7 @@ def _scene_layers(rng: np.random.Generator, style: DomainStyle, height: int, wid
             centre_d = min(max(centre_d, ground[1] * box[3] + ground[2]), hi)
         slant = style.max_slant if rng.uniform() < style.slanted_probability else 0.0
         texture = _texture(rng, style)
-        objects.append(_Layer(texture, _texture_affine(rng, texture),
+        objects.append(_Layer(texture, texture_affine(rng, texture),
                               _fit_plane(rng, centre_d, slant, box, (lo, hi)), mask, box))
     # Painter's order: far (small disparity) first.
     objects.sort(key=lambda layer: layer.plane[2] + layer.plane[0] * width / 2 + layer.plane[1] * height / 2)
@@ -356,14 +301,35 @@ def _nonoccluded(disparity: np.ndarray, visible_left: np.ndarray, visible_right:
     return inside & same
 
 
+def _vignette(rng: np.random.Generator, style: DomainStyle, height: int, width: int) -> np.ndarray | None:
+    """A radial gain of the lens (1 at the centre), or None for a domain without vignetting."""
+    if style.vignetting[1] <= 0:
+        return None
+    strength = rng.uniform(*style.vignetting)
+    ys, xs = np.mgrid[0:height, 0:width].astype(np.float32)
+    radius2 = ((xs - (width - 1) / 2) ** 2 + (ys - (height - 1) / 2) ** 2) / (((width - 1) / 2) ** 2
+                                                                             + ((height - 1) / 2) ** 2)
+    return (1.0 - strength * radius2)[..., None].astype(np.float32)
+
+
+def _jpeg(image: np.ndarray, quality: int) -> np.ndarray:
+    encoded = cv2.imencode(".jpg", np.round(image * 255).astype(np.uint8), [cv2.IMWRITE_JPEG_QUALITY, quality])[1]
+    decoded = cv2.imdecode(encoded, cv2.IMREAD_UNCHANGED).astype(np.float32) / 255.0
+    return decoded.reshape(image.shape)
+
+
 def _photometric(rng: np.random.Generator, style: DomainStyle, left: np.ndarray, right: np.ndarray,
                  grayscale: bool) -> tuple[np.ndarray, np.ndarray]:
     gamma, exposure = rng.uniform(*style.gamma), rng.uniform(*style.exposure)
     blur, noise = rng.uniform(*style.blur_sigma), rng.uniform(*style.noise_sigma)
+    vignette = _vignette(rng, style, *left.shape[:2])
+    quality = None if style.jpeg_quality is None else int(rng.integers(*style.jpeg_quality, endpoint=True))
     views = []
     for image in (left, right):
         gain = exposure * (1.0 + rng.uniform(-style.stereo_exposure_jitter, style.stereo_exposure_jitter))
         image = np.clip(image * gain, 0.0, 1.0) ** gamma
+        if vignette is not None:
+            image = image * vignette
         if grayscale:
             image = np.repeat(cv2.cvtColor(image.astype(np.float32), cv2.COLOR_RGB2GRAY)[..., None], 3, axis=2)
         if blur > 0:
@@ -373,7 +339,8 @@ def _photometric(rng: np.random.Generator, style: DomainStyle, left: np.ndarray,
             shape = image.shape[:2] + ((1,) if grayscale else (3,))
             sigma = noise * np.sqrt(0.25 + image)
             image = image + sigma * rng.normal(size=shape).astype(np.float32)
-        views.append(np.clip(image, 0.0, 1.0).astype(np.float32))
+        image = np.clip(image, 0.0, 1.0).astype(np.float32)
+        views.append(image if quality is None else _jpeg(image, quality))
     return views[0], views[1]
 
 
@@ -397,9 +364,14 @@ def render_scene(rng: np.random.Generator, kind: str, height: int, width: int, m
                           _nonoccluded(disparity, visible_left, visible_right))
 
 
-def scene_rng(seed: int, kind: str, index: int) -> np.random.Generator:
-    """The generator of pair ``index`` of a domain: independent of how many pairs are made."""
-    return np.random.default_rng([seed, DOMAIN_KINDS.index(kind), index])
+def scene_rng(seed: int, kind: str, index: int, stream: int = 0) -> np.random.Generator:
+    """The generator of pair ``index`` of a domain: independent of how many pairs are made.
+
+    ``stream`` 0 is the written dataset; another stream gives scenes of the same domain that
+    never coincide with it (the on-the-fly pre-training scenes use stream 1).
+    """
+    key = [seed, DOMAIN_KINDS.index(kind), index] + ([stream] if stream else [])
+    return np.random.default_rng(key)
 
 
 def _write_scene(scene_dir: Path, scene: SyntheticScene, calib: Calibration, grayscale: bool) -> None:

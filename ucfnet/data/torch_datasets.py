@@ -19,7 +19,8 @@ from ucfnet.data.pairs import StereoPair
 from ucfnet.errors import DatasetError, InputFileError
 
 
-def _chw(image: np.ndarray) -> torch.Tensor:
+def to_chw(image: np.ndarray) -> torch.Tensor:
+    """An (h, w, 3) image as a contiguous (3, h, w) tensor."""
     return torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))
 
 
@@ -99,7 +100,7 @@ class StereoTrainDataset(Dataset):
         left, right, disparity = random_crop(rng, self.crop_hw, left, right, disparity)
         if self.augment:
             left, right = augment_pair(rng, left, right, self.augmentation)
-        return {"left": _chw(left), "right": _chw(right), "disparity": torch.from_numpy(disparity),
+        return {"left": to_chw(left), "right": to_chw(right), "disparity": torch.from_numpy(disparity),
                 "pair_id": pair.pair_id}
 
 
@@ -119,5 +120,5 @@ class StereoEvalDataset(Dataset):
             disparity = np.zeros(left.shape[:2], np.float32)
         else:
             disparity = _check_disparity(read_disparity(pair.disparity), pair.disparity, left)
-        return {"left": _chw(left), "right": _chw(right), "disparity": torch.from_numpy(disparity),
+        return {"left": to_chw(left), "right": to_chw(right), "disparity": torch.from_numpy(disparity),
                 "pair_id": pair.pair_id, "has_gt": pair.has_gt}

@@ -26,6 +26,7 @@ from ucfnet.evaluation.figures import Panel, example_grid, rounds_figure, sparsi
 from ucfnet.evaluation.inputs import SOURCE_LABELS, EvaluationInputs, RoundInputs
 from ucfnet.evaluation.report import (
     METRIC_LABELS,
+    ON_SGBM_PIXELS,
     Figure,
     PseudoLabelRow,
     RoundRow,
@@ -46,12 +47,12 @@ from ucfnet.evaluation.sparsification import (
     sparsification_curve,
     threshold_sweep,
 )
+from ucfnet.evaluation.teacher import SGBM_MODEL, TeacherReference
 from ucfnet.inference.store import Prediction, read_prediction, read_prediction_table
 from ucfnet.io.atomic import atomic_directory, atomic_write_text
 from ucfnet.io.checkpoints import load_checkpoint
 from ucfnet.io.jsonio import write_json
 from ucfnet.metrics import ErrorCounts, error_counts, headline_metric, valid_ground_truth
-from ucfnet.pseudo_labels.classical import check_sgbm_fits, sgbm_disparity
 from ucfnet.pseudo_labels.store import read_label_table
 from ucfnet.runtime.devices import resolve_device
 
@@ -256,6 +257,19 @@ def _write_csv(path: Path, columns: Sequence[str], rows: Sequence[Sequence[Any]]
     atomic_write_text(path, buffer.getvalue())
 
 
+def _add_teacher_metrics(metrics: dict[str, dict[str, dict[str, Any]]], teacher: TeacherReference,
+                         target_pairs: Mapping[str, Sequence[StereoPair]]) -> None:
+    """Each model's bad-2 on the pixels SGBM keeps, and SGBM's own row (holes are errors)."""
+    for target, per in metrics.items():
+        for model, values in per.items():
+            on_kept = teacher.on_kept(target, model)
+            if on_kept is not None:
+                values[ON_SGBM_PIXELS] = on_kept["bad2"]
+        own = teacher.sgbm_metrics(target, len(target_pairs[target]))
+        if own is not None:
+            per[SGBM_MODEL] = own
+
+
 def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) -> dict[str, Any]:
     """Evaluate every model on every target and write the evaluate stage's outputs.
 
@@ -284,6 +298,7 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
     examples = {name: _Example(pairs[0]) for name, pairs in target_pairs.items()}
     pools = {name: _PixelPool() for name in target_pairs}
     results: dict[str, dict[str, EvaluationResult]] = {name: {} for name in target_pairs}
+    teacher = TeacherReference(settings.sgbm_num_disparities, settings.sgbm_block_size) if settings.sgbm else None
 
     for model_name in model_names:
         checkpoint = load_checkpoint(models[model_name], device)
@@ -295,6 +310,8 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
                 if pair.pair_id == example.pair.pair_id:
                     example.left, example.gt = left, gt
                     example.predictions[model_name] = prediction
+                if teacher is not None:
+                    teacher.score(target, model_name, pair, left, right, prediction.disparity, gt, valid)
                 if model_name != ranked_model:
                     return
                 pool = pools[target]
@@ -305,9 +322,8 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
                     pool.add("u_area", prediction.area[valid])
                 if settings.lrc:
                     pool.add("lrc", network_lrc(checkpoint, left, right, device).discrepancy[valid])
-                if settings.sgbm:
-                    check_sgbm_fits(pair, settings.sgbm_num_disparities, settings.sgbm_block_size)
-                    sgbm = sgbm_disparity(left, right, settings.sgbm_num_disparities, settings.sgbm_block_size)
+                if teacher is not None:
+                    sgbm = teacher.result(pair, left, right)
                     pool.sgbm_pred.append(sgbm.disparity[valid])
                     pool.add("sgbm_lrc", sgbm.discrepancy[valid])
 
@@ -319,6 +335,8 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
     curves = {target: pool.curves(steps) for target, pool in pools.items()}
     aucs = {target: {SOURCE_LABELS[s]: c.auc for s, c in per.items()} for target, per in curves.items()}
     metrics = {target: {m: r.summary() for m, r in per.items()} for target, per in results.items()}
+    if teacher is not None:
+        _add_teacher_metrics(metrics, teacher, target_pairs)
     gt_pairs = {pair.pair_id: pair for pairs in target_pairs.values() for pair in pairs}
     label_rows = [_pseudo_label_row(entry, results, models, gt_pairs) for entry in config.rounds]
     iteration_rows = _round_rows(model_names, config.rounds, label_rows, results)

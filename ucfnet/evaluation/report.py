@@ -22,7 +22,10 @@ METRIC_LABELS = {
     "bad1": "bad-1.0 (%)",
     "bad2": "bad-2.0 (%)",
     "bad3": "bad-3.0 (%)",
+    "bad2_on_sgbm_pixels": "bad-2.0 on SGBM's pixels (%)",
 }
+#: the metric of a model on the pixels the SGBM teacher keeps (see evaluation.teacher)
+ON_SGBM_PIXELS = "bad2_on_sgbm_pixels"
 
 #: the monocular metrics of the paper's Eigen-split table, in its column order
 MONO_METRICS = (
@@ -127,22 +130,30 @@ def cross_domain_table(
     models: list[str] = []
     for per_model in metrics.values():
         models.extend(m for m in per_model if m not in models)
+    keys = {}
+    for target in targets:
+        keys[target] = metric_columns(headlines[target])
+        if any(ON_SGBM_PIXELS in values for values in metrics[target].values()):
+            keys[target].append(ON_SGBM_PIXELS)
     columns = ["Model"]
     for target in targets:
-        columns.extend(f"{target} {METRIC_LABELS[key]}" for key in metric_columns(headlines[target]))
+        columns.extend(f"{target} {METRIC_LABELS[key]}" for key in keys[target])
     rows = []
     for model in models:
         row: list[Any] = [model]
         for target in targets:
             values = metrics[target].get(model, {})
-            row.extend(values.get(key) for key in metric_columns(headlines[target]))
+            row.extend(values.get(key) for key in keys[target])
         rows.append(row)
     return Table(
         "Cross-domain and adaptation evaluation",
         columns,
         rows,
         "Every model on every target with ground truth; the first column of each target is the "
-        "benchmark's headline metric (KITTI D1_all, Middlebury bad-2.0, ETH3D bad-1.0). Lower is better.",
+        "benchmark's headline metric (KITTI D1_all, Middlebury bad-2.0, ETH3D bad-1.0). Lower is better. "
+        "Row sgbm: OpenCV SGBM with its left-right check, the proxy filters' teacher, its holes counted "
+        "as errors; 'on SGBM's pixels': the same model scored only where SGBM gives a disparity. "
+        "The motorcycle is Middlebury at quarter resolution: its bad-2.0 is about bad-8 at full resolution.",
     )
 
 
