@@ -446,7 +446,15 @@ stages:
       - ucfnet/data/pairs.py
       - ucfnet/data/specs.py
       - ucfnet/errors.py
-      - ucfnet/evaluation
+      - ucfnet/evaluation/__init__.py
+      - ucfnet/evaluation/baselines.py
+      - ucfnet/evaluation/engine.py
+      - ucfnet/evaluation/figures.py
+      - ucfnet/evaluation/inputs.py
+      - ucfnet/evaluation/report.py
+      - ucfnet/evaluation/scoring.py
+      - ucfnet/evaluation/sparsification.py
+      - ucfnet/evaluation/teacher.py
       - ucfnet/inference
       - ucfnet/io/__init__.py
       - ucfnet/io/atomic.py

@@ -1,4 +1,4 @@
-"""The ``ucfnet`` console script: ``ucfnet infer`` and ``ucfnet evaluate``."""
+"""The ``ucfnet`` console script: ``ucfnet infer``, ``ucfnet evaluate`` and ``ucfnet seeds``."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from ucfnet.errors import UCFNetError
+from ucfnet.errors import InputFileError, UCFNetError
 
 
 def _infer(args: argparse.Namespace) -> None:
@@ -29,6 +29,26 @@ def _evaluate(args: argparse.Namespace) -> None:
     if args.json is not None:
         result.to_json(args.json)
         print(f"metrics written to {args.json}")
+
+
+def _seeds(args: argparse.Namespace) -> None:
+    import json
+
+    from ucfnet.evaluation.seeds import experiments_from_exp_show, run_exp_show, seed_report
+    from ucfnet.io.atomic import atomic_write_text
+
+    if args.exp_show is None:
+        payload = run_exp_show()
+    else:
+        try:
+            payload = json.loads(args.exp_show.read_text())
+        except (OSError, json.JSONDecodeError) as error:
+            raise InputFileError(f"{args.exp_show}: not a readable `dvc exp show --json` file ({error})") from error
+    report = seed_report(experiments_from_exp_show(payload))
+    print(report)
+    if args.out is not None:
+        atomic_write_text(args.out, report)
+        print(f"written to {args.out}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -59,6 +79,12 @@ def build_parser() -> argparse.ArgumentParser:
                                " valid pixel, as the benchmarks do)")
     evaluate.add_argument("--device", default="auto", help="auto, cpu or cuda:N (default: auto)")
     evaluate.set_defaults(run=_evaluate)
+
+    seeds = sub.add_parser("seeds", help="mean ± std over seeds of the DVC experiments (dvc exp show)")
+    seeds.add_argument("--exp-show", type=Path, default=None,
+                       help="a saved `dvc exp show --json` output (default: run it here)")
+    seeds.add_argument("--out", type=Path, default=None, help="also write the markdown tables here")
+    seeds.set_defaults(run=_seeds)
     return parser
 
 

@@ -1,0 +1,64 @@
+"""Seed tables from `dvc exp show --json`: grouping by variant, mean ± std, and the markdown."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from ucfnet.cli import main
+from ucfnet.errors import InputFileError
+from ucfnet.evaluation.seeds import experiments_from_exp_show, seed_report, spreads
+
+
+def _rev(name: str, seed: int, filt: str, bad2: float, auc: float) -> dict:
+    return {"rev": name * 5, "name": name, "data": {
+        "params": {"params.yaml": {"data": {"common": {"seed": seed}, "rounds": {"r1": {"filter": filt}},
+                                            "model": {"cascade_planes": [16, 12]}}}},
+        "metrics": {
+            "metrics/evaluate.json": {"data": {"middlebury-motorcycle": {
+                "r1": {"bad2": bad2, "d1_all": bad2 - 2, "bad2_on_sgbm_pixels": bad2 / 2},
+                "sgbm": {"bad2": 18.5, "d1_all": 17.0}}}},
+            "metrics/sparsification.json": {"data": {"middlebury-motorcycle": {"U_area": auc, "U_pixel": 20.0}}},
+            "metrics/mono.json": {"data": {"pseudo_label": {"abs_rel": 0.5, "rmse": 1.5}}},
+        }}}
+
+
+def _payload() -> list[dict]:
+    experiments = [
+        {"name": n, "revs": [_rev(n, s, f, b, a)]}
+        for n, s, f, b, a in [("a0", 0, "sgbm", 20.0, 18.0), ("a1", 1, "sgbm", 22.0, 19.0),
+                              ("b0", 0, "area", 40.0, 25.0), ("b1", 1, "area", 44.0, 27.0)]
+    ]
+    workspace = {"rev": "workspace", "data": {}, "experiments": None}
+    return [workspace, {"rev": "abc", "data": {}, "experiments": experiments}]
+
+
+def test_experiments_group_by_every_param_but_the_seed():
+    grouped = spreads(experiments_from_exp_show(_payload()))
+    assert set(grouped) == {"rounds.r1.filter=sgbm", "rounds.r1.filter=area"}
+    sgbm = grouped["rounds.r1.filter=sgbm"]["eval/middlebury-motorcycle/r1/bad2"]
+    assert sgbm.values == [20.0, 22.0] and sgbm.mean == pytest.approx(21.0)
+    assert sgbm.std == pytest.approx(2 ** 0.5)  # sample std of 20 and 22
+    assert str(grouped["rounds.r1.filter=area"]["auc/middlebury-motorcycle/U_area"]) == "26.00 ± 1.41 (2)"
+
+
+def test_seed_report_tables_and_cli(tmp_path, capsys):
+    report = seed_report(experiments_from_exp_show(_payload()))
+    assert "| rounds.r1.filter=sgbm | r1 | 21.00 ± 1.41 (2) |" in report
+    assert "| rounds.r1.filter=sgbm | sgbm | 18.50 ± 0.00 (2) |" in report
+    assert "10.50 ± 0.71 (2)" in report  # bad-2 on SGBM's pixels
+    saved = tmp_path / "exp.json"
+    saved.write_text(json.dumps(_payload()))
+    out = tmp_path / "seeds.md"
+    assert main(["seeds", "--exp-show", str(saved), "--out", str(out)]) == 0
+    assert out.read_text() == report
+
+
+def test_no_finished_experiment_is_one_clear_error(tmp_path, capsys):
+    with pytest.raises(InputFileError, match="no finished experiment"):
+        seed_report([])
+    bad = tmp_path / "exp.json"
+    bad.write_text("{not json")
+    assert main(["seeds", "--exp-show", str(bad)]) == 2
+    assert "exp.json" in capsys.readouterr().err

@@ -1,0 +1,216 @@
+"""Mean ± std over seeds: the experiments of ``dvc exp show --json`` grouped by everything but the seed.
+
+A seed changes the initialisation, the data order and the augmentations, not the data, so the
+spread of a metric over seeds is the run-to-run noise an effect has to exceed. Experiments whose
+params differ only in ``common.seed`` form one *variant* (for example the default label sources and
+the paper's area filter); each variant's metrics are reduced to mean, sample standard deviation
+and count. ``ucfnet seeds`` prints the tables (round table, teacher comparison, AUCs, mono).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+import subprocess
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from ucfnet.errors import InputFileError
+
+SEED_KEY = "common.seed"
+ROUND_MODELS = ("pretrained", "r1", "r2", "sgbm")
+MONO_KINDS = ("pseudo_label", "dense", "ground_truth")
+AUC_SOURCES = ("U_area", "U_pixel", "LRC")
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One experiment (or the workspace): flattened params and its metrics files."""
+
+    name: str
+    params: Mapping[str, Any]
+    metrics: Mapping[str, Any]
+
+    @property
+    def seed(self) -> Any:
+        return self.params.get(SEED_KEY)
+
+
+def _flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(_flatten(value, f"{name}."))
+        else:
+            flat[name] = json.dumps(value) if isinstance(value, list) else value
+    return flat
+
+
+def _experiment(entry: Mapping[str, Any], name: str | None) -> Experiment | None:
+    data = entry.get("data") or {}
+    params = (data.get("params") or {}).get("params.yaml", {}).get("data")
+    metrics = {path: payload.get("data") for path, payload in (data.get("metrics") or {}).items()
+               if isinstance(payload, Mapping) and payload.get("data") is not None}
+    if not params or not metrics:
+        return None
+    return Experiment(name or entry.get("name") or str(entry.get("rev", ""))[:7], _flatten(params), metrics)
+
+
+def experiments_from_exp_show(payload: Sequence[Mapping[str, Any]]) -> list[Experiment]:
+    """Every finished experiment in ``dvc exp show --json`` output (the workspace and commits left out)."""
+    found = []
+    for commit in payload:
+        for experiment in commit.get("experiments") or []:
+            for rev in experiment.get("revs") or []:
+                parsed = _experiment(rev, experiment.get("name") or rev.get("name"))
+                if parsed is not None:
+                    found.append(parsed)
+    return found
+
+
+def run_exp_show() -> list[Mapping[str, Any]]:
+    """``dvc exp show --json`` of the repository in the working directory."""
+    try:
+        done = subprocess.run(["dvc", "exp", "show", "--json"], check=True, capture_output=True, text=True)
+    except (OSError, subprocess.CalledProcessError) as error:
+        detail = getattr(error, "stderr", "") or str(error)
+        raise InputFileError(f"`dvc exp show --json` failed: {detail.strip()}") from error
+    return json.loads(done.stdout)
+
+
+def variant_of(experiment: Experiment, varying: Iterable[str]) -> str:
+    """The variant label: the values of the params that vary across experiments, the seed left out."""
+    parts = [f"{key}={experiment.params.get(key)}" for key in varying]
+    return ", ".join(parts) or "default"
+
+
+def varying_params(experiments: Sequence[Experiment]) -> list[str]:
+    """Params whose value differs between experiments, other than the seed."""
+    keys = sorted({k for e in experiments for k in e.params} - {SEED_KEY})
+    return [k for k in keys if len({json.dumps(e.params.get(k)) for e in experiments}) > 1]
+
+
+def quantities(experiment: Experiment) -> dict[str, float]:
+    """The figures the seed tables show, by a flat name (``eval/<target>/<model>/<metric>``, …)."""
+    out: dict[str, float] = {}
+    for target, per_model in (experiment.metrics.get("metrics/evaluate.json") or {}).items():
+        for model, values in per_model.items():
+            for metric, value in values.items():
+                out[f"eval/{target}/{model}/{metric}"] = value
+    for target, per_source in (experiment.metrics.get("metrics/sparsification.json") or {}).items():
+        for source, value in per_source.items():
+            out[f"auc/{target}/{source}"] = value
+    for kind, values in (experiment.metrics.get("metrics/mono.json") or {}).items():
+        if isinstance(values, Mapping):
+            for metric, value in values.items():
+                out[f"mono/{kind}/{metric}"] = value
+    return {k: float(v) for k, v in out.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+
+
+@dataclass
+class Spread:
+    """Mean, sample standard deviation (0 for one value) and count of one figure over seeds."""
+
+    values: list[float] = field(default_factory=list)
+
+    @property
+    def mean(self) -> float:
+        return statistics.fmean(self.values) if self.values else math.nan
+
+    @property
+    def std(self) -> float:
+        return statistics.stdev(self.values) if len(self.values) > 1 else 0.0
+
+    def __str__(self) -> str:
+        if not self.values:
+            return "—"
+        return f"{self.mean:.2f} ± {self.std:.2f} ({len(self.values)})"
+
+
+def spreads(experiments: Sequence[Experiment]) -> dict[str, dict[str, Spread]]:
+    """``{variant: {figure: Spread}}`` over the seeds of each variant."""
+    varying = varying_params(experiments)
+    grouped: dict[str, dict[str, Spread]] = {}
+    for experiment in experiments:
+        per = grouped.setdefault(variant_of(experiment, varying), {})
+        for name, value in quantities(experiment).items():
+            if math.isfinite(value):
+                per.setdefault(name, Spread()).values.append(value)
+    return grouped
+
+
+def _targets(grouped: Mapping[str, Mapping[str, Spread]]) -> list[str]:
+    return sorted({name.split("/")[1] for per in grouped.values() for name in per if name.startswith("eval/")})
+
+
+def _headline(target: str) -> str:
+    return "bad2" if "middlebury" in target else "d1_all"
+
+
+def round_table(grouped: Mapping[str, Mapping[str, Spread]]) -> str:
+    """Markdown: per variant and model, each target's headline (motorcycle bad-2, others D1), mean ± std (n)."""
+    targets = _targets(grouped)
+    lines = ["| variant | model | " + " | ".join(f"{t} {_headline(t)}" for t in targets) + " |",
+             "|---|---|" + "---|" * len(targets)]
+    for variant, per in grouped.items():
+        for model in ROUND_MODELS:
+            cells = [str(per.get(f"eval/{t}/{model}/{_headline(t)}", Spread())) for t in targets]
+            if any(c != "—" for c in cells):
+                lines.append(f"| {variant} | {model} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def teacher_table(grouped: Mapping[str, Mapping[str, Spread]]) -> str:
+    """Markdown: each model's bad-2 on the pixels SGBM keeps, per target."""
+    targets = _targets(grouped)
+    lines = ["| variant | model | " + " | ".join(f"{t} bad2 on SGBM's pixels" for t in targets) + " |",
+             "|---|---|" + "---|" * len(targets)]
+    for variant, per in grouped.items():
+        for model in ROUND_MODELS[:3]:
+            cells = [str(per.get(f"eval/{t}/{model}/bad2_on_sgbm_pixels", Spread())) for t in targets]
+            if any(c != "—" for c in cells):
+                lines.append(f"| {variant} | {model} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def auc_table(grouped: Mapping[str, Mapping[str, Spread]]) -> str:
+    """Markdown: the sparsification AUC of each uncertainty source (pretrained model), per target."""
+    targets = _targets(grouped)
+    lines = ["| variant | target | " + " | ".join(f"AUC {s}" for s in AUC_SOURCES) + " |",
+             "|---|---|" + "---|" * len(AUC_SOURCES)]
+    for variant, per in grouped.items():
+        for target in targets:
+            cells = [str(per.get(f"auc/{target}/{s}", Spread())) for s in AUC_SOURCES]
+            if any(c != "—" for c in cells):
+                lines.append(f"| {variant} | {target} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def mono_table(grouped: Mapping[str, Mapping[str, Spread]]) -> str:
+    """Markdown: monocular AbsRel and RMSE by the labels it trained on."""
+    lines = ["| variant | mono trained on | AbsRel | RMSE (m) |", "|---|---|---|---|"]
+    for variant, per in grouped.items():
+        for kind in MONO_KINDS:
+            abs_rel, rmse = per.get(f"mono/{kind}/abs_rel", Spread()), per.get(f"mono/{kind}/rmse", Spread())
+            if abs_rel.values:
+                lines.append(f"| {variant} | {kind} | {abs_rel} | {rmse} |")
+    return "\n".join(lines)
+
+
+def seed_report(experiments: Sequence[Experiment]) -> str:
+    """Every seed table as one markdown document."""
+    if not experiments:
+        raise InputFileError("no finished experiment with params and metrics in `dvc exp show`"
+                             " (run `dvc exp run --queue -S common.seed=N` and `dvc queue start` first)")
+    grouped = spreads(experiments)
+    names = ", ".join(f"{e.name} (seed {e.seed})" for e in experiments)
+    return "\n\n".join([
+        f"Experiments: {names}. Figures are mean ± sample std (number of seeds).",
+        "### Target error per round\n\n" + round_table(grouped),
+        "### Every model on the pixels SGBM keeps\n\n" + teacher_table(grouped),
+        "### Sparsification AUC\n\n" + auc_table(grouped),
+        "### Monocular depth\n\n" + mono_table(grouped),
+    ]) + "\n"
