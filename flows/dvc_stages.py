@@ -6,6 +6,7 @@ first on ``sys.path``, can never shadow the ``dvc`` package.
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -95,3 +96,22 @@ def run_dvc(args: Sequence[str], root: str | os.PathLike[str], emit: Callable[[s
                 emit(line)
         code = process.wait()
     return code, lines
+
+
+def stale_stages(root: str | os.PathLike[str]) -> list[str]:
+    """Stages ``dvc status`` reports as changed (deps, params, outs or the command), in its order.
+
+    A run killed midway leaves the project stale with nothing new in the inbox; a scheduled run
+    uses this to resume it.
+    """
+    code, lines = run_dvc(["status", "--json"], root, lambda line: None)
+    # stderr is merged in: warnings may surround the one JSON line
+    candidates = [line for line in lines if line.lstrip().startswith("{")]
+    try:
+        status = json.loads(candidates[-1]) if candidates else None
+    except json.JSONDecodeError:
+        status = None
+    if code != 0 or not isinstance(status, dict):
+        raise StageFailedError(f"DVC project {root}: `dvc status --json` failed (exit {code}): "
+                               f"{' '.join(lines)[-400:]}")
+    return list(status)

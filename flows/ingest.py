@@ -20,6 +20,7 @@ from prefect import Task, flow, get_run_logger, task
 from prefect.artifacts import create_markdown_artifact
 from prefect.cache_policies import NO_CACHE
 
+from flows.dvc_stages import stale_stages
 from flows.pipeline import pipeline_flow
 from ucfnet import ingest
 from ucfnet.evaluation.report import Table, markdown_table
@@ -70,8 +71,10 @@ def ingest_flow(
     and ``run_pipeline`` is set, reproduce the pipeline (``pipeline_targets``: only those stages;
     ``refresh_stages``, default :data:`DEFAULT_REFRESH`, are forced so they rescan the data).
 
-    Returns counts (``accepted``, ``recovered``, ``quarantined``, ``waiting``), the accepted ids and
-    ``busy`` (another ingest held the lock, so this run did nothing).
+    With nothing new, a stale project (``dvc status`` reports changes, e.g. after a run was killed
+    midway) is reproduced all the same. Returns counts (``accepted``, ``recovered``, ``quarantined``,
+    ``waiting``), the accepted ids, ``resumed`` (the stale stages a run with nothing new resumed)
+    and ``busy`` (another ingest held the lock, so this run did nothing).
     """
     logger = get_run_logger()
     paths = ingest.IngestPaths.under(root, inbox=inbox, target=target, quarantine=quarantine)
@@ -80,7 +83,8 @@ def ingest_flow(
                                      orphan_grace_seconds=orphan_grace_seconds, run_step=_as_task)
     except ingest.IngestBusyError as busy:
         logger.warning("%s; this run does nothing", busy)
-        return {"accepted": 0, "recovered": 0, "quarantined": 0, "waiting": 0, "pair_ids": [], "busy": True}
+        return {"accepted": 0, "recovered": 0, "quarantined": 0, "waiting": 0, "pair_ids": [], "busy": True,
+                "resumed": []}
     for item in report.quarantined:
         logger.warning("quarantined %s: %s", item.inbox_file, item.reason)
     if report.waiting:
@@ -89,12 +93,22 @@ def ingest_flow(
     new = [p.pair_id for p in report.accepted + report.recovered]
     summary = {"accepted": len(report.accepted), "recovered": len(report.recovered),
                "quarantined": len(report.quarantined), "waiting": len(report.waiting), "pair_ids": new,
-               "busy": False}
+               "busy": False, "resumed": []}
     if new and run_pipeline:
         logger.info("%d new pairs in %s: starting the pipeline", len(new), paths.target)
         refresh = list(DEFAULT_REFRESH if refresh_stages is None else refresh_stages)
         pipeline_flow(root=root, targets=pipeline_targets, force=refresh, retries=stage_retries)
-    elif not new:
+    elif run_pipeline:
+        # An earlier run may have been killed after its pairs were committed: resume a stale project.
+        stale = stale_stages(root)
+        if stale:
+            logger.info("nothing new in %s, but the pipeline is stale (%s): resuming it", paths.inbox,
+                        ", ".join(stale))
+            pipeline_flow(root=root, targets=pipeline_targets, retries=stage_retries)
+            summary["resumed"] = stale
+        else:
+            logger.info("nothing new in %s and the pipeline is up to date", paths.inbox)
+    else:
         logger.info("nothing new in %s", paths.inbox)
     return summary
 

@@ -134,8 +134,14 @@ def test_new_pairs_start_the_pipeline(prefect_server, tmp_path: Path) -> None:
     summary = ingest_flow(root=str(tmp_path), min_age_seconds=0, stage_retries=0)
     assert summary["accepted"] == 1 and (tmp_path / "adapted.txt").read_text() == "3"
     summary = ingest_flow(root=str(tmp_path), min_age_seconds=0, stage_retries=0)
-    assert summary["accepted"] == 0  # nothing new: no pipeline run
+    assert summary["accepted"] == 0 and summary["resumed"] == []  # nothing new, up to date: no run
     assert (tmp_path / "ran.log").read_text().split() == ["manifests", "adapt"] * 2
+    # A run killed after its pairs were committed leaves the project stale (here: adapt's output
+    # gone); the next scheduled run, with nothing new, resumes the pipeline.
+    (tmp_path / "adapted.txt").unlink()
+    summary = ingest_flow(root=str(tmp_path), min_age_seconds=0, stage_retries=0)
+    assert summary["accepted"] == 0 and summary["resumed"] == ["adapt"]
+    assert (tmp_path / "adapted.txt").read_text() == "3"  # back (DVC restored it from its run cache)
 
 
 def test_schedule_in_serve_and_prefect_yaml() -> None:
