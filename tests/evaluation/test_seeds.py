@@ -30,6 +30,10 @@ def _payload() -> list[dict]:
         for n, s, f, b, a in [("a0", 0, "sgbm", 20.0, 18.0), ("a1", 1, "sgbm", 22.0, 19.0),
                               ("b0", 0, "area", 40.0, 25.0), ("b1", 1, "area", 44.0, 27.0)]
     ]
+    experiments.append({"name": "running", "executor": {"state": "running"},
+                        "revs": [_rev("running", 2, "sgbm", 99.0, 99.0)]})
+    experiments.append({"name": "failed", "executor": {"state": "failed"},
+                        "revs": [{**_rev("failed", 3, "sgbm", 99.0, 99.0), "error": {"msg": "failed"}}]})
     workspace = {"rev": "workspace", "data": {}, "experiments": None}
     return [workspace, {"rev": "abc", "data": {}, "experiments": experiments}]
 

@@ -60,11 +60,17 @@ def _experiment(entry: Mapping[str, Any], name: str | None) -> Experiment | None
 
 
 def experiments_from_exp_show(payload: Sequence[Mapping[str, Any]]) -> list[Experiment]:
-    """Every finished experiment in ``dvc exp show --json`` output (the workspace and commits left out)."""
+    """Every finished experiment in ``dvc exp show --json`` output (the workspace, commits and
+    queued, running or failed experiments left out)."""
     found = []
     for commit in payload:
         for experiment in commit.get("experiments") or []:
+            state = (experiment.get("executor") or {}).get("state")
+            if state not in (None, "success"):
+                continue  # queued, running or failed: its figures are not its own (yet)
             for rev in experiment.get("revs") or []:
+                if rev.get("error"):
+                    continue
                 parsed = _experiment(rev, experiment.get("name") or rev.get("name"))
                 if parsed is not None:
                     found.append(parsed)
@@ -72,9 +78,11 @@ def experiments_from_exp_show(payload: Sequence[Mapping[str, Any]]) -> list[Expe
 
 
 def run_exp_show() -> list[Mapping[str, Any]]:
-    """``dvc exp show --json`` of the repository in the working directory."""
+    """``dvc exp show --json --all-commits`` of the repository in the working directory (queued
+    experiments keep the commit they were queued on, so experiments of earlier commits count too)."""
     try:
-        done = subprocess.run(["dvc", "exp", "show", "--json"], check=True, capture_output=True, text=True)
+        done = subprocess.run(["dvc", "exp", "show", "--json", "--all-commits"], check=True, capture_output=True,
+                              text=True)
     except (OSError, subprocess.CalledProcessError) as error:
         detail = getattr(error, "stderr", "") or str(error)
         raise InputFileError(f"`dvc exp show --json` failed: {detail.strip()}") from error
