@@ -41,7 +41,9 @@ area_model:
 
 pretrain:
   dataset: synthetic-source
-  scenes: generated     # a fresh scene of prepare.source's domain for every sample (paper: fixed SceneFlow)
+  scenes: generated     # a fresh scene of prepare.source's domain for every sample (paper: fixed SceneFlow).
+                        # Measured worse than `fixed` with relu 7 / mish 5 at equal wall time (docs/results.md);
+                        # the switch awaits the full dvc repro that did not fit in the session that measured it
   crop: [128, 256]
   batch_size: 2
   lr: 0.001

@@ -175,7 +175,10 @@ def test_prepare_builtin_datasets_writes_data_and_manifests(tmp_path):
     manifests = write_manifests(params, tmp_path)
     assert (tmp_path / "manifests" / "kitti2015-x.parquet").exists()  # left alone
     counts = {name: len(read_manifest(path)) for name, path in manifests.items()}
-    assert counts == {"synthetic-source": 3, "synthetic-target": 2, "middlebury-motorcycle": 1}
+    assert counts == {"synthetic-source": 3, "synthetic-target": 2, "middlebury-motorcycle": 1,
+                      "synthetic-holdout": 2}
+    holdout_pairs = resolve_dataset("synthetic-holdout", tmp_path)
+    assert all(p.has_gt for p in holdout_pairs) and (tmp_path / "synthetic" / "holdout").is_dir()
     source_pairs = resolve_dataset("synthetic-source", tmp_path)
     assert source_pairs == read_manifest(manifests["synthetic-source"])
     assert {p.domain for p in source_pairs} == {"source"}
