@@ -13,7 +13,7 @@ import json
 import math
 import statistics
 import subprocess
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -158,43 +158,37 @@ def _headline(target: str) -> str:
     return "bad2" if "middlebury" in target else "d1_all"
 
 
+def _variant_table(grouped: Mapping[str, Mapping[str, Spread]], row_name: str, rows: Sequence[str],
+                   columns: Sequence[str], labels: Sequence[str], figure: Callable[[str, str], str]) -> str:
+    """Markdown: one line per variant and row whose cells ``figure(row, column)`` name a figure
+    (columns headed by ``labels``); lines without any figure are left out."""
+    lines = [f"| variant | {row_name} | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(columns)]
+    for variant, per in grouped.items():
+        for row in rows:
+            cells = [str(per.get(figure(row, column), Spread())) for column in columns]
+            if any(c != "—" for c in cells):
+                lines.append(f"| {variant} | {row} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def round_table(grouped: Mapping[str, Mapping[str, Spread]]) -> str:
     """Markdown: per variant and model, each target's headline (motorcycle bad-2, others D1), mean ± std (n)."""
     targets = _targets(grouped)
-    lines = ["| variant | model | " + " | ".join(f"{t} {_headline(t)}" for t in targets) + " |",
-             "|---|---|" + "---|" * len(targets)]
-    for variant, per in grouped.items():
-        for model in ROUND_MODELS:
-            cells = [str(per.get(f"eval/{t}/{model}/{_headline(t)}", Spread())) for t in targets]
-            if any(c != "—" for c in cells):
-                lines.append(f"| {variant} | {model} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return _variant_table(grouped, "model", ROUND_MODELS, targets, [f"{t} {_headline(t)}" for t in targets],
+                          lambda m, t: f"eval/{t}/{m}/{_headline(t)}")
 
 
 def teacher_table(grouped: Mapping[str, Mapping[str, Spread]]) -> str:
     """Markdown: each model's bad-2 on the pixels SGBM keeps, per target."""
     targets = _targets(grouped)
-    lines = ["| variant | model | " + " | ".join(f"{t} bad2 on SGBM's pixels" for t in targets) + " |",
-             "|---|---|" + "---|" * len(targets)]
-    for variant, per in grouped.items():
-        for model in ROUND_MODELS[:3]:
-            cells = [str(per.get(f"eval/{t}/{model}/bad2_on_sgbm_pixels", Spread())) for t in targets]
-            if any(c != "—" for c in cells):
-                lines.append(f"| {variant} | {model} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return _variant_table(grouped, "model", ROUND_MODELS[:3], targets, [f"{t} bad2 on SGBM's pixels" for t in targets],
+                          lambda m, t: f"eval/{t}/{m}/bad2_on_sgbm_pixels")
 
 
 def auc_table(grouped: Mapping[str, Mapping[str, Spread]]) -> str:
     """Markdown: the sparsification AUC of each uncertainty source (pretrained model), per target."""
-    targets = _targets(grouped)
-    lines = ["| variant | target | " + " | ".join(f"AUC {s}" for s in AUC_SOURCES) + " |",
-             "|---|---|" + "---|" * len(AUC_SOURCES)]
-    for variant, per in grouped.items():
-        for target in targets:
-            cells = [str(per.get(f"auc/{target}/{s}", Spread())) for s in AUC_SOURCES]
-            if any(c != "—" for c in cells):
-                lines.append(f"| {variant} | {target} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return _variant_table(grouped, "target", _targets(grouped), AUC_SOURCES, [f"AUC {s}" for s in AUC_SOURCES],
+                          lambda t, s: f"auc/{t}/{s}")
 
 
 def mono_table(grouped: Mapping[str, Mapping[str, Spread]]) -> str:
