@@ -41,14 +41,13 @@ area_model:
 
 pretrain:
   dataset: synthetic-source
-  scenes: generated     # a fresh scene of prepare.source's domain for every sample (paper: fixed SceneFlow).
-                        # Measured worse than `fixed` with relu 7 / mish 5 at equal wall time (docs/results.md);
-                        # the switch awaits the full dvc repro that did not fit in the session that measured it
+  scenes: fixed         # prepare.source's 160 cached pairs, as the paper's fixed SceneFlow. `generated` (a fresh
+                        # scene per sample) measured worse at equal wall time: docs/results.md
   crop: [128, 256]
   batch_size: 2
   lr: 0.001
-  relu_epochs: 6        # switch training: ReLU first (paper 20) …
-  mish_epochs: 4        # … then Mish (paper 15); 11 epochs of fresh scenes ≈ the wall time of 13 fixed ones
+  relu_epochs: 7        # switch training: ReLU first (paper 20) …
+  mish_epochs: 5        # … then Mish (paper 15)
   refine_epochs: 1      # refinement alone, trunk frozen (paper 20)
   refine_lr: 0.0001
   mish_milestones: []  # no decay in this short run (paper: [0.6667, 0.8, 0.9333])
