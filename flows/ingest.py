@@ -20,6 +20,7 @@ from prefect import Task, flow, get_run_logger, task
 from prefect.artifacts import create_markdown_artifact
 from prefect.cache_policies import NO_CACHE
 
+from flows.api_server import api_session
 from flows.dvc_stages import stale_stages
 from flows.pipeline import pipeline_flow
 from ucfnet import ingest
@@ -122,8 +123,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--quarantine", default="data/quarantine")
     parser.add_argument("--no-pipeline", action="store_true", help="do not start the pipeline afterwards")
     args = parser.parse_args(argv)
-    ingest_flow(root=args.root, inbox=args.inbox, target=args.target, quarantine=args.quarantine,
-                run_pipeline=not args.no_pipeline)
+    with api_session():
+        ingest_flow(root=args.root, inbox=args.inbox, target=args.target, quarantine=args.quarantine,
+                    run_pipeline=not args.no_pipeline)
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ from typing import Any
 from prefect import flow, get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 
+from flows.api_server import api_session
 from flows.artifacts import publish_pipeline_artifacts
 from flows.dvc_stages import SKIPPED_MARK, StageFailedError, run_dvc, stage_order
 
@@ -108,7 +109,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--force", action="append", help="stage to run even if DVC finds it current (repeatable)")
     parser.add_argument("--retries", type=int, default=1, help="retries of a failed stage (default: 1)")
     args = parser.parse_args(argv)
-    pipeline_flow(root=args.root, targets=args.targets, force=args.force, retries=args.retries)
+    with api_session():
+        pipeline_flow(root=args.root, targets=args.targets, force=args.force, retries=args.retries)
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ from prefect import flow, get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 from prefect_dask import DaskTaskRunner
 
+from flows.api_server import api_session
 from ucfnet.data.pairs import StereoPair
 from ucfnet.data.specs import parse_spec, resolve_dataset
 from ucfnet.errors import ConfigError, DatasetError
@@ -153,9 +154,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--dask-address", default=None, help=f"scheduler address (default: ${ADDRESS_ENV})")
     parser.add_argument("--device", default="auto")
     args = parser.parse_args(argv)
-    predict_shards_flow(checkpoint=args.checkpoint, dataset=args.dataset, out_dir=args.out_dir,
-                        shard_size=args.shard_size, n_workers=args.workers, dask_address=args.dask_address,
-                        device=args.device)
+    with api_session():
+        predict_shards_flow(checkpoint=args.checkpoint, dataset=args.dataset, out_dir=args.out_dir,
+                            shard_size=args.shard_size, n_workers=args.workers, dask_address=args.dask_address,
+                            device=args.device)
 
 
 if __name__ == "__main__":

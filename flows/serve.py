@@ -21,6 +21,8 @@ from typing import Any
 import yaml
 from prefect import serve
 
+from flows.api_server import api_session
+
 PREFECT_YAML = Path(__file__).resolve().parents[1] / "prefect.yaml"
 
 
@@ -78,7 +80,9 @@ def build_deployments(args: argparse.Namespace) -> list[Any]:
 
 def main(argv: list[str] | None = None) -> None:
     """Serve until interrupted (Ctrl-C pauses the schedule)."""
-    serve(*build_deployments(parse_args(argv)))
+    deployments = build_deployments(parse_args(argv))
+    with api_session():
+        serve(*deployments)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,109 @@
+"""The flows' temporary Prefect server dies with its flow process, even after SIGKILL."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from prefect.settings import PREFECT_API_URL, temporary_settings
+
+from flows.api_server import api_session
+
+REPO = Path(__file__).resolve().parents[2]
+
+SLEEPING_FLOW = """
+import time
+from prefect import flow
+from flows.api_server import guarded_server
+
+@flow
+def sleeper():
+    print("FLOW RUNNING", flush=True)
+    time.sleep(300)
+
+with guarded_server() as (url, pid):
+    print("SERVER", pid, flush=True)
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+    with temporary_settings(updates={PREFECT_API_URL: url}):
+        sleeper()
+"""
+
+
+def _servers_of(parent: int) -> list[int]:
+    """Pids of live ``flows.api_server`` processes started for ``parent`` (Linux /proc)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            argv = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"flows.api_server" in argv and str(parent).encode() in argv:
+            found.append(int(entry.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    stat = Path(f"/proc/{pid}/stat")
+    return not (stat.exists() and stat.read_text().split()[2] == "Z")
+
+
+def _env(tmp_path: Path) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}
+    return {**env, "PREFECT_HOME": str(tmp_path / "prefect"), "PYTHONPATH": str(REPO)}
+
+
+@pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="needs Linux /proc")
+def test_sigkill_of_the_flow_process_stops_its_server(tmp_path: Path) -> None:
+    script = tmp_path / "sleeper.py"
+    script.write_text(SLEEPING_FLOW, encoding="utf-8")
+    flow = subprocess.Popen([sys.executable, str(script)], cwd=REPO, env=_env(tmp_path), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    server = None
+    try:
+        assert flow.stdout is not None
+        for line in flow.stdout:
+            if line.startswith("SERVER"):
+                server = int(line.split()[1])
+            if line.startswith("FLOW RUNNING"):
+                break
+        assert server is not None and _alive(server), "the flow did not start under its own server"
+        assert _servers_of(flow.pid) == [server]
+        flow.send_signal(signal.SIGKILL)
+        flow.wait()
+        deadline = time.monotonic() + 20
+        while _alive(server) and time.monotonic() < deadline:
+            time.sleep(0.25)
+        assert not _alive(server), "the temporary server outlived its killed flow process"
+    finally:
+        flow.kill()
+        if server is not None and _alive(server):
+            os.kill(server, signal.SIGKILL)
+
+
+@pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="needs Linux /proc")
+def test_a_flow_command_line_leaves_no_server_behind(tmp_path: Path) -> None:
+    (tmp_path / "project").mkdir()
+    run = subprocess.Popen([sys.executable, "-m", "flows.ingest", "--root", str(tmp_path / "project"),
+                            "--no-pipeline"], cwd=REPO, env=_env(tmp_path), stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True)
+    output, _ = run.communicate(timeout=300)
+    assert run.returncode == 0, output
+    assert "nothing new" in output
+    assert "Starting temporary server" not in output, "Prefect started its own, unguarded server"
+    assert _servers_of(run.pid) == []
+
+
+def test_a_configured_api_url_is_used_and_nothing_is_started() -> None:
+    with temporary_settings(updates={PREFECT_API_URL: "http://127.0.0.1:9/api"}), api_session() as url:
+        assert url == "http://127.0.0.1:9/api"
