@@ -34,6 +34,8 @@ deployments:
       target: data/ingested
       quarantine: data/quarantine
       run_pipeline: true
+      track: true   # dvc add the accepted pairs (commit the .dvc files)
+      push: false   # true: also dvc push them to the default remote
     schedules:
       - cron: "*/15 * * * *"
         timezone: UTC

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import functools
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from prefect import Task, flow, get_run_logger, task
@@ -21,7 +22,7 @@ from prefect.artifacts import create_markdown_artifact
 from prefect.cache_policies import NO_CACHE
 
 from flows.api_server import api_session
-from flows.dvc_stages import stale_stages
+from flows.dvc_stages import run_dvc, stale_stages
 from flows.pipeline import pipeline_flow
 from ucfnet import ingest
 from ucfnet.evaluation.report import Table, markdown_table
@@ -32,6 +33,10 @@ SUMMARY_KEY = "ucfnet-ingest"
 #: ``manifests`` rescans every target spec, so new pairs reach the rounds; when nothing it
 #: reads changed its outputs stay identical and DVC skips everything downstream
 DEFAULT_REFRESH = ("manifests",)
+
+#: what the ingest keeps under DVC inside the target folder (each with its own ``.dvc`` file, so the
+#: folder itself, a dependency of the ``manifests`` stage, exists in every clone)
+TRACKED = ("left", "right", "manifest.parquet")
 
 
 @functools.cache
@@ -55,6 +60,30 @@ def _summary(report: ingest.IngestReport) -> str:
     return "\n\n".join(parts)
 
 
+def track_ingested(root: str, target: str, push: bool) -> dict[str, Any]:
+    """``dvc add`` the accepted pairs and their manifest (then ``dvc push`` them if ``push``), so a
+    lost disk does not lose the only copy. Outside a DVC project nothing is tracked. Returns what
+    was tracked and whether DVC succeeded; a DVC failure is logged, the committed pairs stay."""
+    logger = get_run_logger()
+    folder = Path(root) / target
+    present = [f"{target}/{name}" for name in TRACKED if (folder / name).exists()]
+    if not (Path(root) / ".dvc").is_dir() or not present:
+        return {"tracked": [], "pushed": False, "ok": True}
+    code, lines = run_dvc(["add", "--quiet", *present], root, logger.info)
+    if code != 0:
+        logger.error("dvc add %s failed (exit %d): the pairs are ingested but not under DVC yet; the next"
+                     " run retries. %s", " ".join(present), code, " ".join(lines[-3:]))
+        return {"tracked": [], "pushed": False, "ok": False}
+    logger.info("under DVC: %s (commit the .dvc files; `dvc push` backs the pairs up)",
+                ", ".join(p + ".dvc" for p in present))
+    if not push:
+        return {"tracked": present, "pushed": False, "ok": True}
+    code, lines = run_dvc(["push", "--quiet", *(p + ".dvc" for p in present)], root, logger.info)
+    if code != 0:
+        logger.error("dvc push failed (exit %d): %s", code, " ".join(lines[-3:]))
+    return {"tracked": present, "pushed": code == 0, "ok": code == 0}
+
+
 @flow(name="ucfnet-ingest")
 def ingest_flow(
     root: str = ".",
@@ -67,15 +96,19 @@ def ingest_flow(
     pipeline_targets: list[str] | None = None,
     refresh_stages: list[str] | None = None,
     stage_retries: int = 1,
+    track: bool = True,
+    push: bool = False,
 ) -> dict[str, Any]:
     """Ingest the inbox under ``root`` (paths relative to it) and, if anything new was accepted
     and ``run_pipeline`` is set, reproduce the pipeline (``pipeline_targets``: only those stages;
     ``refresh_stages``, default :data:`DEFAULT_REFRESH`, are forced so they rescan the data).
 
-    With nothing new, a stale project (``dvc status`` reports changes, e.g. after a run was killed
-    midway) is reproduced all the same. Returns counts (``accepted``, ``recovered``, ``quarantined``,
-    ``waiting``), the accepted ids, ``resumed`` (the stale stages a run with nothing new resumed)
-    and ``busy`` (another ingest held the lock, so this run did nothing).
+    With ``track`` the accepted pairs and their manifest are ``dvc add``-ed after every run (and
+    ``dvc push``-ed with ``push``). With nothing new, a stale project (``dvc status`` reports
+    changes, e.g. after a run was killed midway) is reproduced all the same. Returns counts
+    (``accepted``, ``recovered``, ``quarantined``, ``waiting``), the accepted ids, ``dvc``
+    (:func:`track_ingested`'s result), ``resumed`` (the stale stages a run with nothing new
+    resumed) and ``busy`` (another ingest held the lock, so this run did nothing).
     """
     logger = get_run_logger()
     paths = ingest.IngestPaths.under(root, inbox=inbox, target=target, quarantine=quarantine)
@@ -85,7 +118,7 @@ def ingest_flow(
     except ingest.IngestBusyError as busy:
         logger.warning("%s; this run does nothing", busy)
         return {"accepted": 0, "recovered": 0, "quarantined": 0, "waiting": 0, "pair_ids": [], "busy": True,
-                "resumed": []}
+                "resumed": [], "dvc": {"tracked": [], "pushed": False, "ok": True}}
     for item in report.quarantined:
         logger.warning("quarantined %s: %s", item.inbox_file, item.reason)
     if report.waiting:
@@ -94,7 +127,8 @@ def ingest_flow(
     new = [p.pair_id for p in report.accepted + report.recovered]
     summary = {"accepted": len(report.accepted), "recovered": len(report.recovered),
                "quarantined": len(report.quarantined), "waiting": len(report.waiting), "pair_ids": new,
-               "busy": False, "resumed": []}
+               "busy": False, "resumed": [],
+               "dvc": track_ingested(root, target, push) if track else {"tracked": [], "pushed": False, "ok": True}}
     if new and run_pipeline:
         logger.info("%d new pairs in %s: starting the pipeline", len(new), paths.target)
         refresh = list(DEFAULT_REFRESH if refresh_stages is None else refresh_stages)
@@ -122,10 +156,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--target", default="data/ingested")
     parser.add_argument("--quarantine", default="data/quarantine")
     parser.add_argument("--no-pipeline", action="store_true", help="do not start the pipeline afterwards")
+    parser.add_argument("--no-track", action="store_true", help="do not `dvc add` the ingested pairs")
+    parser.add_argument("--push", action="store_true", help="`dvc push` the ingested pairs after adding them")
     args = parser.parse_args(argv)
     with api_session():
         ingest_flow(root=args.root, inbox=args.inbox, target=args.target, quarantine=args.quarantine,
-                    run_pipeline=not args.no_pipeline)
+                    run_pipeline=not args.no_pipeline, track=not args.no_track, push=args.push)
 
 
 if __name__ == "__main__":

@@ -144,6 +144,40 @@ def test_new_pairs_start_the_pipeline(prefect_server, tmp_path: Path) -> None:
     assert (tmp_path / "adapted.txt").read_text() == "3"  # back (DVC restored it from its run cache)
 
 
+def _git(root: Path, *args: str) -> None:
+    subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=root, check=True,
+                   capture_output=True)
+
+
+def test_ingested_pairs_survive_a_lost_disk_through_dvc_push_and_pull(prefect_server, tmp_path: Path) -> None:
+    project, remote = tmp_path / "project", tmp_path / "remote"
+    project.mkdir()
+    _git(project, "init", "-q")
+    for args in (["init", "-q"], ["remote", "add", "-d", "local", str(remote)], ["config", "core.autostage", "true"]):
+        subprocess.run([PY, "-m", "dvc", *args], cwd=project, check=True, env={**os.environ, "DVC_NO_ANALYTICS": "1"})
+    _git(project, "add", "-A")
+    _git(project, "commit", "-qm", "project")
+    ids = _inbox(project)
+    summary = ingest_flow(root=str(project), min_age_seconds=0, run_pipeline=False, push=True)
+    assert summary["dvc"] == {"tracked": ["data/ingested/left", "data/ingested/right",
+                                          "data/ingested/manifest.parquet"], "pushed": True, "ok": True}
+    target = project / "data" / "ingested"
+    _git(project, "commit", "-qm", "ingest")  # the .dvc files were staged by DVC's autostage
+    before = {name: (target / name).read_bytes() for name in _files(target) if not name.endswith((".dvc", "ignore"))}
+    assert len(before) == 5  # two pairs and the manifest
+
+    clone = tmp_path / "clone"
+    subprocess.run(["git", "clone", "-q", str(project), str(clone)], check=True)
+    assert not (clone / "data" / "ingested" / "manifest.parquet").exists()
+    pull = subprocess.run([PY, "-m", "dvc", "pull"], cwd=clone, capture_output=True, text=True,
+                          env={**os.environ, "DVC_NO_ANALYTICS": "1"})
+    assert pull.returncode == 0, pull.stdout + pull.stderr
+    restored = clone / "data" / "ingested"
+    assert {name: (restored / name).read_bytes() for name in before} == before
+    rows = ingest.read_ingested(ingest.IngestPaths.under(clone))
+    assert sorted(r["pair_id"] for r in rows) == sorted(ids.values())
+
+
 def test_schedule_in_serve_and_prefect_yaml() -> None:
     spec = yaml.safe_load((REPO / "prefect.yaml").read_text())
     ingest_deployment, *on_demand = build_deployments(parse_args(["--cron", "0 * * * *", "--no-pipeline"]))
