@@ -74,3 +74,27 @@ def test_user_errors_are_one_line_and_exit_2(checkpoint: Path, tmp_path: Path, c
     code = main(["evaluate", "--checkpoint", str(checkpoint), "--dataset", "nonsense:/nowhere"])
     assert code == 2
     assert "nonsense" in capsys.readouterr().err
+
+
+def test_infer_into_an_existing_file_is_one_clear_error(checkpoint: Path, tmp_path: Path, capsys) -> None:
+    _scene(tmp_path / "scene")
+    taken = tmp_path / "taken.pfm"
+    taken.write_bytes(b"keep me")
+    code = main(["infer", "--checkpoint", str(checkpoint), str(tmp_path / "scene" / "im0.png"),
+                 str(tmp_path / "scene" / "im1.png"), "--out", str(taken), "--device", "cpu"])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert "taken.pfm" in err and "not a directory" in err and len(err.splitlines()) == 1
+    assert taken.read_bytes() == b"keep me"
+
+
+def test_evaluate_without_any_valid_ground_truth_fails_and_writes_nothing(checkpoint: Path, tmp_path: Path,
+                                                                          capsys) -> None:
+    _scene(tmp_path / "mb" / "scene")
+    write_pfm(tmp_path / "mb" / "scene" / "disp0GT.pfm", np.full((37, 70), np.inf, dtype=np.float32))
+    report = tmp_path / "metrics.json"
+    code = main(["evaluate", "--checkpoint", str(checkpoint), "--dataset", f"middlebury:{tmp_path / 'mb'}",
+                 "--json", str(report), "--device", "cpu"])
+    assert code == 2
+    assert "no valid ground-truth pixel" in capsys.readouterr().err
+    assert not report.exists()

@@ -7,12 +7,14 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from ucfnet.errors import InputFileError, UCFNetError
+from ucfnet.errors import DatasetError, InputFileError, UCFNetError
 
 
 def _infer(args: argparse.Namespace) -> None:
     from ucfnet.inference.predictor import infer_to_directory
 
+    if args.out.exists() and not args.out.is_dir():
+        raise InputFileError(f"--out {args.out}: exists and is not a directory (infer writes a folder of maps)")
     written = infer_to_directory(args.checkpoint, args.left, args.right, args.out, device=args.device)
     for name, path in written.items():
         print(f"{name:>18}: {path}")
@@ -25,6 +27,9 @@ def _evaluate(args: argparse.Namespace) -> None:
         args.checkpoint, args.dataset, args.data_root, device=args.device, non_occluded=args.non_occluded,
         exclude_beyond_max_disp=args.exclude_beyond_max_disp,
     )
+    if result.counts.n_pixels == 0:
+        raise DatasetError(f"{args.dataset}: no valid ground-truth pixel to score ({result.protocol}) in"
+                           f" {len(result.pairs)} pairs; nothing was written")
     print(format_metrics_table(result))
     if args.json is not None:
         result.to_json(args.json)
