@@ -119,6 +119,40 @@ def test_prefect_pipeline_flow_reruns_nothing_and_reports(
     assert images is not None and "data:image/png;base64," in images.data
 
 
+def test_the_pipeline_flow_run_in_the_prefect_ui(
+    project: Path, first_repro: subprocess.CompletedProcess[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The local server of docs/prefect.md, the pipeline flow on the tiny project, and the run's page
+    in headless Chromium: the run, its task runs, its artifacts and the report images are shown.
+    UCFNET_UI_SCREENSHOTS=DIR keeps the screenshots (docs/prefect.md shows one)."""
+    from prefect.client.orchestration import get_client
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+    from prefect_ui import look_at_flow_run, prefect_server, require_browser
+
+    from flows.artifacts import IMAGES_KEY, METRICS_KEY, STAGES_KEY
+    from flows.pipeline import pipeline_flow
+
+    require_browser()
+    monkeypatch.setenv("PATH", _env()["PATH"])
+    with prefect_server(tmp_path / "prefect") as base:
+        with temporary_settings(updates={PREFECT_API_URL: f"{base}/api"}):
+            state = pipeline_flow(root=str(project), retries=0, return_state=True)
+            run_id = state.state_details.flow_run_id
+            with get_client(sync_client=True) as client:
+                run_name = client.read_flow_run(run_id).name
+        assert state.is_completed()
+        shots = Path(os.environ.get("UCFNET_UI_SCREENSHOTS") or tmp_path / "shots")
+        look = look_at_flow_run(base, str(run_id), run_name, "dvc-repro-evaluate",
+                                [STAGES_KEY, METRICS_KEY, IMAGES_KEY], IMAGES_KEY, shots)
+    assert "Completed" in look.texts["overview"] and "ucfnet-pipeline" in look.texts["overview"]
+    assert {f"dvc-repro-{stage}" for stage in ("evaluate", "iterate", "mono_train")} <= set(
+        look.texts["task runs"].split()
+    )
+    figures = sorted((project / "docs" / "report" / "figures").glob("*.png"))
+    assert figures and look.rendered_images == len(figures), (look.rendered_images, figures)
+    assert all(shot.stat().st_size > 10_000 for shot in look.screenshots)
+
+
 def test_threshold_change_reruns_round_two_onward(project: Path, first_repro: subprocess.CompletedProcess[str]) -> None:
     params = yaml.safe_load((project / "params.yaml").read_text())
     params["rounds"]["r2"]["threshold"] = 0.35
