@@ -9,6 +9,14 @@ Prints the median forward time over ``--runs`` timed runs after one warm-up (bat
 ``torch.inference_mode``), the process's peak RSS (``resource.getrusage``), and the parameter
 counts with and without the refinement module. Batch-norm statistics are first calibrated on the
 input (see ``calibrate_batch_norm``), as a trained network's would be. ``--profile`` adds torch's per-operator table.
+
+It also counts the forward's floating-point operations (``torch.utils.flop_counter``, one extra
+forward; the oneDNN convolutions that ``models/ops`` calls directly are counted with the same
+formula as ``aten.convolution``: 2 · output elements · input channels per group · kernel taps),
+and prints the achieved GFLOP/s beside this CPU's peak, so the distance to the limit is visible.
+The peak is cores × clock × FLOP per cycle per core, with the clock from /proc/cpuinfo (a VM's
+reported clock, not a boost clock) and FLOP per cycle from the vector units the CPU flags name
+(see ``flop_per_cycle``); ``--peak-gflops`` overrides it.
 """
 
 from __future__ import annotations
@@ -22,6 +30,7 @@ import time
 
 import torch
 from torch import nn
+from torch.utils.flop_counter import FlopCounterMode, register_flop_formula
 from tqdm import tqdm
 
 from ucfnet.models.stereo.network import UCFNet
@@ -31,6 +40,86 @@ def _peak_rss_mib() -> float:
     """Peak resident set size of this process (``ru_maxrss`` is KiB on Linux, bytes on macOS)."""
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return peak / (1024.0 * 1024.0) if sys.platform == "darwin" else peak / 1024.0
+
+
+@register_flop_formula(torch.ops.aten.mkldnn_convolution)
+def _mkldnn_conv_flop(x_shape: list[int], w_shape: list[int], *args: object, out_shape: list[int], **kwargs: object
+                      ) -> int:
+    """FLOPs of ``aten.mkldnn_convolution``: 2 · output elements · (input channels / groups) · taps."""
+    taps = 1
+    for size in w_shape[2:]:
+        taps *= size
+    out_elements = 1
+    for size in out_shape:
+        out_elements *= size
+    return 2 * out_elements * w_shape[1] * taps
+
+
+def _cpu_flags() -> set[str]:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as info:
+            for line in info:
+                if line.startswith("flags"):
+                    return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
+
+
+def _cpuinfo_field(name: str) -> str | None:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as info:
+            for line in info:
+                if line.startswith(name):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
+
+
+def flop_per_cycle(flags: set[str], vendor: str | None, family: int | None, model: int | None) -> dict[str, int]:
+    """Peak FLOP per cycle per core for fp32 and bf16, from the vector units the flags name.
+
+    fp32: two FMA units of the widest vector width (an FMA is 2 FLOP): AVX-512 16 lanes → 64,
+    AVX2 8 lanes → 32; AMD Zen 1 / Zen+ (family 23, model < 0x30) split 256-bit ops over 128-bit
+    units → 16. bf16: AMX tiles 1024 (Intel's figure per core), AVX512-BF16 dot products 128
+    (two bf16 products per fp32 lane), else the fp32 figure (bf16 is converted to fp32).
+    """
+    if "avx512f" in flags:
+        fp32 = 64
+    elif "avx2" in flags and "fma" in flags:
+        zen1 = vendor == "AuthenticAMD" and family == 23 and model is not None and model < 0x30
+        fp32 = 16 if zen1 else 32
+    else:
+        fp32 = 8
+    if "amx_bf16" in flags:
+        bf16 = 1024
+    elif "avx512_bf16" in flags:
+        bf16 = 128
+    else:
+        bf16 = fp32
+    return {"fp32": fp32, "bf16": bf16}
+
+
+def cpu_peak_gflops(threads: int) -> tuple[dict[str, float], str]:
+    """This CPU's peak GFLOP/s on ``threads`` cores (fp32, bf16) and how it was derived."""
+    mhz = float(_cpuinfo_field("cpu MHz") or 0.0)
+    family, model = _cpuinfo_field("cpu family"), _cpuinfo_field("model\t")
+    per_cycle = flop_per_cycle(_cpu_flags(), _cpuinfo_field("vendor_id"), int(family) if family else None,
+                               int(model) if model else None)
+    peak = {kind: threads * mhz / 1000.0 * value for kind, value in per_cycle.items()}
+    how = (f"{threads} cores x {mhz / 1000.0:.2f} GHz x {per_cycle['fp32']} fp32 / {per_cycle['bf16']} bf16"
+           " FLOP per cycle")
+    return peak, how
+
+
+def count_flops(model: nn.Module, left: torch.Tensor, right: torch.Tensor) -> tuple[int, dict[str, int]]:
+    """Total FLOPs of one forward and the five largest contributions by operator."""
+    with torch.inference_mode(), FlopCounterMode(display=False) as counter:
+        model(left, right)
+    by_op = {str(op): int(n) for op, n in counter.get_flop_counts().get("Global", {}).items()}
+    top = dict(sorted(by_op.items(), key=lambda item: -item[1])[:5])
+    return int(counter.get_total_flops()), top
 
 
 def calibrate_batch_norm(model: UCFNet, left: torch.Tensor, right: torch.Tensor) -> None:
@@ -62,6 +151,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--runs", type=int, default=3, help="timed runs after one warm-up")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--profile", action="store_true", help="print torch.profiler's operator table")
+    parser.add_argument("--peak-gflops", type=float, default=None, help="this CPU's fp32 peak, if known better")
     args = parser.parse_args(argv)
 
     torch.set_num_threads(args.threads)
@@ -88,6 +178,11 @@ def main(argv: list[str] | None = None) -> None:
             with profile(activities=[ProfilerActivity.CPU]) as prof:
                 model(left, right)
             print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=25))
+    flops, top_flops = count_flops(model, left, right)
+    peak, how = cpu_peak_gflops(torch.get_num_threads())
+    if args.peak_gflops is not None:
+        peak, how = {"fp32": args.peak_gflops, "bf16": args.peak_gflops}, "--peak-gflops"
+    achieved = flops / statistics.median(times) / 1e9
 
     print(f"input            1x3x{args.height}x{args.width}, max_disp={args.max_disp}, net width={args.net_width}")
     print(f"threads          {torch.get_num_threads()}")
@@ -97,6 +192,10 @@ def main(argv: list[str] | None = None) -> None:
     print(f"CPU time median  {statistics.median(cpu_times):.3f} s  (all threads; wall x threads if uncontended)")
     print(f"load average     {' '.join(f'{v:.2f}' for v in os.getloadavg())} on {os.cpu_count()} CPUs")
     print(f"peak RSS         {_peak_rss_mib():.0f} MiB (model built, before any forward: {rss_before:.0f} MiB)")
+    print(f"FLOPs            {flops / 1e9:.1f} GFLOP per forward; largest: "
+          + ", ".join(f"{op} {n / 1e9:.1f}" for op, n in top_flops.items()))
+    print(f"achieved         {achieved:.1f} GFLOP/s = {100 * achieved / peak['fp32']:.0f} % of the fp32 peak"
+          f" {peak['fp32']:.0f} GFLOP/s (bf16 peak {peak['bf16']:.0f}; {how})")
     print(f"parameters       {trunk + refinement:,} total, {trunk:,} without refinement, {refinement:,} refinement")
 
 
