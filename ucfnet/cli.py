@@ -1,4 +1,4 @@
-"""The ``ucfnet`` console script: ``ucfnet infer``, ``ucfnet evaluate`` and ``ucfnet seeds``."""
+"""The ``ucfnet`` console script: ``infer``, ``evaluate``, ``seeds`` and ``import-cfnet``."""
 
 from __future__ import annotations
 
@@ -56,6 +56,13 @@ def _seeds(args: argparse.Namespace) -> None:
         print(f"written to {args.out}")
 
 
+def _import_cfnet(args: argparse.Namespace) -> None:
+    from ucfnet.interop.cfnet import format_summary, import_cfnet
+
+    result = import_cfnet(args.checkpoint, args.out, activation=args.activation)
+    print(format_summary(result, args.out))
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for tests and docs)."""
     parser = argparse.ArgumentParser(prog="ucfnet", description=__doc__)
@@ -90,6 +97,13 @@ def build_parser() -> argparse.ArgumentParser:
                        help="a saved `dvc exp show --json` output (default: run it here)")
     seeds.add_argument("--out", type=Path, default=None, help="also write the markdown tables here")
     seeds.set_defaults(run=_seeds)
+
+    cfnet = sub.add_parser("import-cfnet", help="a ucfnet checkpoint from a published CFNet checkpoint (SceneFlow)")
+    cfnet.add_argument("checkpoint", type=Path, help="the CFNet checkpoint (a .ckpt with a 'model' state dict)")
+    cfnet.add_argument("--out", required=True, type=Path, help="the ucfnet checkpoint to write (.pt)")
+    cfnet.add_argument("--activation", choices=("mish", "relu"), default="mish",
+                       help="mish for CFNet's main model, relu for its models/relu variant (default: mish)")
+    cfnet.set_defaults(run=_import_cfnet)
     return parser
 
 
