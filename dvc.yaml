@@ -22,6 +22,9 @@ stages:
       - ucfnet/io/__init__.py
       - ucfnet/io/atomic.py
       - ucfnet/io/tables.py
+      - ucfnet/models/__init__.py
+      - ucfnet/models/ops/__init__.py
+      - ucfnet/models/ops/switch.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
@@ -57,6 +60,9 @@ stages:
       - ucfnet/io/__init__.py
       - ucfnet/io/atomic.py
       - ucfnet/io/tables.py
+      - ucfnet/models/__init__.py
+      - ucfnet/models/ops/__init__.py
+      - ucfnet/models/ops/switch.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
@@ -247,6 +253,9 @@ stages:
         - ucfnet/io/jsonio.py
         - ucfnet/io/tables.py
         - ucfnet/metrics.py
+        - ucfnet/models/__init__.py
+        - ucfnet/models/ops/__init__.py
+        - ucfnet/models/ops/switch.py
         - ucfnet/pseudo_labels/__init__.py
         - ucfnet/pseudo_labels/classical.py
         - ucfnet/pseudo_labels/filters.py
@@ -360,6 +369,9 @@ stages:
       - ucfnet/io/jsonio.py
       - ucfnet/io/tables.py
       - ucfnet/metrics.py
+      - ucfnet/models/__init__.py
+      - ucfnet/models/ops/__init__.py
+      - ucfnet/models/ops/switch.py
       - ucfnet/pseudo_labels
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py

@@ -35,6 +35,7 @@ model:
   width: 0.25           # channel multiplier; paper: 1.0
   cascade_planes: [16, 12]
   refinement: true
+  kernels: fast         # fast = ucfnet/models/ops CPU kernels on CPU float32; reference = stock PyTorch ops
 
 area_model:
   width: 0.25           # paper: 1.0 (ResNet-34)

@@ -38,6 +38,7 @@ model:
   width: 1.0
   cascade_planes: [16, 12]
   refinement: true
+  kernels: fast         # fast = ucfnet/models/ops CPU kernels on CPU float32; reference = stock PyTorch ops
 
 area_model:
   width: 1.0

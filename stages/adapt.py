@@ -22,7 +22,7 @@ log = logging.getLogger("ucfnet.stages.adapt")
 
 def main() -> None:
     round_name = parse_round(__doc__)
-    ctx = start_stage(f"adapt@{round_name}")
+    ctx = start_stage(f"adapt@{round_name}", trains=True)
     params, round_params = ctx.params, ctx.params.rounds[round_name]
     labels = usable_label_paths(round_dir(round_name) / "labels")
     pairs = [pair for pair in target_pairs(params) if pair.pair_id in labels]

@@ -17,7 +17,7 @@ from ucfnet.training.stereo import stereo_dataset
 
 
 def main() -> None:
-    ctx = start_stage("area_net")
+    ctx = start_stage("area_net", trains=True)
     params, area_params = ctx.params, ctx.params.area_net
     pairs = dataset_pairs(area_params.dataset)
     stereo = load_checkpoint(PRETRAINED_MODEL).stereo

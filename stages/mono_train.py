@@ -24,7 +24,7 @@ log = logging.getLogger("ucfnet.stages.mono_train")
 
 
 def main() -> None:
-    ctx = start_stage("mono_train")
+    ctx = start_stage("mono_train", trains=True)
     params, mono_params = ctx.params, ctx.params.mono
     final_round = params.rounds[params.final_round]
     pairs = dataset_pairs(mono_params.dataset)

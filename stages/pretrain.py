@@ -30,7 +30,7 @@ def training_items(params: Params, pairs: list[StereoPair]) -> Dataset:
 
 
 def main() -> None:
-    ctx = start_stage("pretrain")
+    ctx = start_stage("pretrain", trains=True)
     params, model_params, train_params = ctx.params, ctx.params.model, ctx.params.pretrain
     pairs = dataset_pairs(train_params.dataset)
     model = UCFNet(

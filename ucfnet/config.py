@@ -87,6 +87,8 @@ class ModelParams(Section):
     width: PositiveFloat = 1.0
     cascade_planes: tuple[PositiveInt, PositiveInt] = (16, 12)
     refinement: bool = True
+    #: fast = the CPU kernels of ucfnet/models/ops where they apply (CPU float32); reference = stock PyTorch ops
+    kernels: Literal["fast", "reference"] = "fast"
 
     @field_validator("max_disp")
     @classmethod

@@ -14,7 +14,12 @@ from ucfnet.errors import UCFNetError
 from ucfnet.io.checkpoints import load_checkpoint, save_checkpoint
 from ucfnet.losses.stereo import stereo_loss
 from ucfnet.models.ops.conv3d import UpConv3d, conv3d
-from ucfnet.models.ops.cost_volume import dense_combined_volume, sampled_combined_volume
+from ucfnet.models.ops.cost_volume import (
+    dense_combined_volume,
+    reference_dense_volume,
+    reference_sampled_volume,
+    sampled_combined_volume,
+)
 from ucfnet.models.stereo.cascade import CascadeStage, uniform_hypotheses
 from ucfnet.models.stereo.layers import Activation, conv_bn, conv_bn_3d, deconv_bn_3d
 from ucfnet.models.stereo.network import StereoNetworkError, UCFNet
@@ -174,6 +179,7 @@ def test_dense_volume_matches_loop_reference() -> None:
         expected[:, 3:6, d, :, d:] = rc[..., : 9 - d]
         expected[:, 6:, d, :, d:] = (lg[..., d:] * rg[..., : 9 - d]).view(2, 4, 2, 3, 9 - d).mean(2)
     torch.testing.assert_close(volume, expected)
+    torch.testing.assert_close(reference_dense_volume(lg, rg, lc, rc, num_disparities=5, groups=4), expected)
 
 
 def test_sampled_volume_matches_dense_at_integer_hypotheses_and_interpolates() -> None:
@@ -216,11 +222,12 @@ def test_sampled_volume_values_and_gradients_match_a_grid_sample_reference() -> 
     # real-valued hypotheses, some reaching past the left border (x − d < −1 reads zeros)
     hypotheses = (torch.rand(2, 5, 4, 12, generator=generator) * 9.0 + 0.05).requires_grad_()
     ours = sampled_combined_volume(*inputs, hypotheses, groups=4)
-    reference = _reference_sampled_volume(*inputs, hypotheses, groups=4)
-    torch.testing.assert_close(ours, reference)
     grad = torch.randn(ours.shape, generator=generator)
-    torch.testing.assert_close(torch.autograd.grad((ours * grad).sum(), [*inputs, hypotheses]),
-                               torch.autograd.grad((reference * grad).sum(), [*inputs, hypotheses]))
+    expected = torch.autograd.grad((ours * grad).sum(), [*inputs, hypotheses])
+    for reference in (_reference_sampled_volume(*inputs, hypotheses, groups=4),
+                      reference_sampled_volume(*inputs, hypotheses, groups=4)):
+        torch.testing.assert_close(ours, reference)
+        torch.testing.assert_close(torch.autograd.grad((reference * grad).sum(), [*inputs, hypotheses]), expected)
 
 
 def test_search_range_and_uniform_hypotheses() -> None:

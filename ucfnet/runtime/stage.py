@@ -17,6 +17,7 @@ import torch
 
 from ucfnet.config import Params, load_params
 from ucfnet.errors import UCFNetError
+from ucfnet.models.ops.switch import kernels, set_kernels
 from ucfnet.runtime.allocator import keep_freed_memory
 from ucfnet.runtime.devices import resolve_device
 from ucfnet.runtime.paths import DATA_ROOT
@@ -35,16 +36,21 @@ class StageContext:
     data_root: Path = DATA_ROOT
 
 
-def start_stage(name: str, params_path: str | Path = "params.yaml") -> StageContext:
-    """Validate params.yaml (before any work), then set the allocator, threads, seeds and the device."""
+def start_stage(name: str, params_path: str | Path = "params.yaml", trains: bool = False) -> StageContext:
+    """Validate params.yaml (before any work), then set the kernels, threads, seeds, the device and,
+    for a stage that ``trains`` on the CPU, the allocator (measured to help there only:
+    ``runtime/allocator.py``)."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     params = load_params(params_path)
-    keep_freed_memory()
+    set_kernels(params.model.kernels)
     if params.common.num_threads:
         torch.set_num_threads(params.common.num_threads)
     seed_everything(params.common.seed)
     device = resolve_device(params.common.device)
-    log.info("stage %s on %s (%d threads)", name, device, torch.get_num_threads())
+    if trains and device.type == "cpu":
+        kept = keep_freed_memory()
+        log.info("allocator: %s", "freed memory kept for reuse (CPU training)" if kept else "left as it is")
+    log.info("stage %s on %s (%d threads, %s kernels)", name, device, torch.get_num_threads(), kernels())
     return StageContext(name=name, params=params, device=device)
 
 

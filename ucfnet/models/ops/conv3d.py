@@ -15,6 +15,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ucfnet.models.ops.switch import fast_kernels_for
+
 Triple = tuple[int, int, int]
 
 # PyTorch's threshold on N·C·D·H below which a batch-1 3D convolution takes slow_conv3d.
@@ -22,8 +24,8 @@ SLOW_KERNEL_LIMIT = 20480
 
 
 def onednn_ready(x: torch.Tensor) -> bool:
-    """Whether ``x`` can go to oneDNN's convolution (a CPU float32 tensor with oneDNN built in)."""
-    return x.device.type == "cpu" and x.dtype == torch.float32 and torch.backends.mkldnn.is_available()
+    """Whether ``x`` goes to oneDNN's convolution: the fast kernels apply to it (``switch``)."""
+    return fast_kernels_for(x)
 
 
 def _records_grad(x: torch.Tensor, weight: torch.Tensor) -> bool:

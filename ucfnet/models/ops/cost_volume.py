@@ -8,7 +8,11 @@ Two builders:
   1/2), with the right features linearly interpolated along the epipolar line; built plane by
   plane with a hand-written backward, because these are the largest volumes of the network.
 
-Both gather whole per-pixel feature vectors (``index_select`` on a channels-last table) from a
+Each has a reference beside it, built from stock PyTorch ops with autograd (a loop over shifted
+slices; ``F.grid_sample`` along each row), which the ``reference`` kernels use and every device
+or dtype the fast kernels are not for (``switch``), and which the tests hold the fast ones to.
+
+Both fast builders gather whole per-pixel feature vectors (``index_select`` on a channels-last table) from a
 zero-bordered copy of the right features, so "x − d outside the image" reads zeros. In the dense
 volume the left half of the concatenation is zeroed there too, so a cell is either fully
 observed or empty. Volumes are (B, C, D, H, W) tensors in ``channels_last_3d`` memory format, the
@@ -20,6 +24,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch.autograd.function import FunctionCtx, once_differentiable
+
+from ucfnet.models.ops.switch import fast_kernels_for
 
 
 def _check_groups(channels: int, groups: int) -> None:
@@ -95,6 +101,8 @@ def dense_combined_volume(
 ) -> torch.Tensor:
     """Dense volume over disparities 0..D−1 from (B, C, H, W) features: channels
     ``[concat_left, concat_right, gwc]``, (B, 2·C_concat + groups, D, H, W)."""
+    if not fast_kernels_for(left_gwc):
+        return reference_dense_volume(left_gwc, right_gwc, left_concat, right_concat, num_disparities, groups)
     batch, _, height, width = left_concat.shape
     device = left_concat.device
     d = torch.arange(num_disparities, device=device).view(1, -1, 1, 1)
@@ -208,5 +216,68 @@ def sampled_combined_volume(
     weights. The hypothesis value is an input channel because, unlike the dense volume, plane n
     means a different disparity at every pixel."""
     _check_groups(left_gwc.shape[1], groups)
+    if not fast_kernels_for(left_gwc):
+        return reference_sampled_volume(left_gwc, right_gwc, left_concat, right_concat, hypotheses, groups)
     right = torch.cat((right_gwc, right_concat), dim=1)
     return _SampledVolume.apply(left_gwc, left_concat, right, hypotheses.contiguous(), groups)
+
+
+def _group_correlation(left: torch.Tensor, right: torch.Tensor, groups: int) -> torch.Tensor:
+    """Mean of ``left · right`` over each group of channels (dim 1)."""
+    product = left * right
+    return product.view(product.shape[0], groups, -1, *product.shape[2:]).mean(2)
+
+
+def reference_dense_volume(
+    left_gwc: torch.Tensor,
+    right_gwc: torch.Tensor,
+    left_concat: torch.Tensor,
+    right_concat: torch.Tensor,
+    num_disparities: int,
+    groups: int,
+) -> torch.Tensor:
+    """:func:`dense_combined_volume` from stock ops: one plane per disparity d, the right features
+    shifted right by d (zeros where x < d), the left concatenation features blanked there."""
+    _check_groups(left_gwc.shape[1], groups)
+    width = left_gwc.shape[-1]
+    columns = torch.arange(width, device=left_gwc.device)
+    planes = []
+    for d in range(num_disparities):
+        shift = min(d, width)
+        right = torch.cat((right_gwc, right_concat), dim=1)[..., : width - shift]
+        right = F.pad(right, (shift, 0))
+        observed = (columns >= d).to(left_concat.dtype)
+        correlation = _group_correlation(left_gwc, right[:, : left_gwc.shape[1]], groups)
+        planes.append(torch.cat((left_concat * observed, right[:, left_gwc.shape[1] :], correlation), dim=1))
+    return torch.stack(planes, dim=2)
+
+
+def reference_sampled_volume(
+    left_gwc: torch.Tensor,
+    right_gwc: torch.Tensor,
+    left_concat: torch.Tensor,
+    right_concat: torch.Tensor,
+    hypotheses: torch.Tensor,
+    groups: int,
+) -> torch.Tensor:
+    """:func:`sampled_combined_volume` from stock ops with autograd: the right features at x − d
+    for every hypothesis, interpolated between the two columns around it (``torch.gather`` on a
+    copy with a zero column each side: zeros outside the image), the group-wise correlation, and
+    the hypothesis value as the last channel. The same function as ``F.grid_sample`` along each
+    row (a test holds it to that), with the same one-sided derivative where a hypothesis lands
+    exactly on a pixel, as the fast volume has."""
+    _check_groups(left_gwc.shape[1], groups)
+    planes, width = hypotheses.shape[1], hypotheses.shape[3]
+    right = F.pad(torch.cat((right_gwc, right_concat), dim=1), (1, 1))
+    x = torch.arange(width, dtype=hypotheses.dtype, device=hypotheses.device)
+    position = (x - hypotheses + 1.0).clamp(0.0, width + 1.0)  # in the padded copy's columns
+    base = position.detach().floor().clamp(max=width)
+    weight = (position - base).unsqueeze(1).to(right.dtype)
+    source = right.unsqueeze(2).expand(-1, -1, planes, -1, -1)
+    index = base.long().unsqueeze(1).expand(-1, right.shape[1], -1, -1, -1)
+    low, high = torch.gather(source, 4, index), torch.gather(source, 4, index + 1)
+    warped = low + weight * (high - low)
+    gwc_channels = left_gwc.shape[1]
+    correlation = _group_correlation(left_gwc.unsqueeze(2), warped[:, :gwc_channels], groups)
+    return torch.cat((left_concat.unsqueeze(2).expand(-1, -1, planes, -1, -1), warped[:, gwc_channels:],
+                      correlation, hypotheses.unsqueeze(1).to(right.dtype)), dim=1)

@@ -9,6 +9,7 @@ from torch import nn
 
 from ucfnet.models.ops.conv3d import Conv3d, UpConv3d
 from ucfnet.models.ops.norm_act import flat_view, fusable, mish_, norm_activation
+from ucfnet.models.ops.switch import fast_kernels_for
 
 ACTIVATIONS = ("relu", "mish")
 
@@ -55,7 +56,7 @@ class Activation(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.kind == "relu":
             return F.relu(x, inplace=self.inplace)
-        if self.inplace and x.device.type == "cpu" and not (torch.is_grad_enabled() and x.requires_grad):
+        if self.inplace and fast_kernels_for(x) and not (torch.is_grad_enabled() and x.requires_grad):
             return mish_inference_(x)
         return F.mish(x, inplace=self.inplace)
 
@@ -79,8 +80,9 @@ class ConvNorm(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.norm.training and torch.is_grad_enabled() and fusable(self.norm):
-            return norm_activation(self.conv(x), self.norm, "identity")
-        if self.training or self.norm.running_var is None:
+            y = self.conv(x)
+            return norm_activation(y, self.norm, "identity") if fast_kernels_for(y) else self.norm(y)
+        if self.training or self.norm.running_var is None or not fast_kernels_for(x):
             return self.norm(self.conv(x))
         scale = self.norm.weight * torch.rsqrt(self.norm.running_var + self.norm.eps)
         bias = self.norm.bias - self.norm.running_mean * scale
@@ -108,7 +110,10 @@ class ConvNormAct(nn.Sequential):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         conv_norm, activation = self[0], self[1]
         if conv_norm.norm.training and torch.is_grad_enabled() and fusable(conv_norm.norm):
-            return norm_activation(conv_norm.conv(x), conv_norm.norm, activation.kind)
+            y = conv_norm.conv(x)
+            if fast_kernels_for(y):
+                return norm_activation(y, conv_norm.norm, activation.kind)
+            return activation(conv_norm.norm(y))
         return activation(conv_norm(x))
 
 
