@@ -49,7 +49,13 @@ def _seeds(args: argparse.Namespace) -> None:
             payload = json.loads(args.exp_show.read_text())
         except (OSError, json.JSONDecodeError) as error:
             raise InputFileError(f"{args.exp_show}: not a readable `dvc exp show --json` file ({error})") from error
-    report = seed_report(experiments_from_exp_show(payload))
+    experiments = experiments_from_exp_show(payload)
+    if args.names:
+        unknown = sorted(set(args.names) - {e.name for e in experiments})
+        if unknown:
+            raise InputFileError(f"--names: no finished experiment named {', '.join(unknown)} in dvc exp show")
+        experiments = [e for e in experiments if e.name in args.names]
+    report = seed_report(experiments)
     print(report)
     if args.out is not None:
         atomic_write_text(args.out, report)
@@ -96,6 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
     seeds.add_argument("--exp-show", type=Path, default=None,
                        help="a saved `dvc exp show --json` output (default: run it here)")
     seeds.add_argument("--out", type=Path, default=None, help="also write the markdown tables here")
+    seeds.add_argument("--names", nargs="+", default=None,
+                       help="only these experiments (e.g. leave out one that ran a single stage)")
     seeds.set_defaults(run=_seeds)
 
     cfnet = sub.add_parser("import-cfnet", help="a ucfnet checkpoint from a published CFNet checkpoint (SceneFlow)")

@@ -66,3 +66,14 @@ def test_no_finished_experiment_is_one_clear_error(tmp_path, capsys):
     bad.write_text("{not json")
     assert main(["seeds", "--exp-show", str(bad)]) == 2
     assert "exp.json" in capsys.readouterr().err
+
+
+def test_names_keep_only_the_named_experiments(tmp_path, capsys):
+    saved = tmp_path / "exp.json"
+    saved.write_text(json.dumps(_payload()))
+    assert main(["seeds", "--exp-show", str(saved), "--names", "a0", "b0", "b1"]) == 0
+    out = capsys.readouterr().out
+    assert "| rounds.r1.filter=sgbm | r1 | 20.00 ± 0.00 (1) |" in out and "a1" not in out.split("\n")[0]
+    assert "| rounds.r1.filter=area | r1 | 42.00 ± 2.83 (2) |" in out
+    assert main(["seeds", "--exp-show", str(saved), "--names", "a0", "nope"]) == 2
+    assert "nope" in capsys.readouterr().err
