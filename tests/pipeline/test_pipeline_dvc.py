@@ -120,29 +120,27 @@ def test_prefect_pipeline_flow_reruns_nothing_and_reports(
 
 
 def test_the_pipeline_flow_run_in_the_prefect_ui(
-    project: Path, first_repro: subprocess.CompletedProcess[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+    project: Path, first_repro: subprocess.CompletedProcess[str], tmp_path: Path,
 ) -> None:
-    """The local server of docs/prefect.md, the pipeline flow on the tiny project, and the run's page
-    in headless Chromium: the run, its task runs, its artifacts and the report images are shown.
+    """The local server of docs/prefect.md, the pipeline flow's command line on the tiny project
+    (its own process, so its task runs reach that server and no other), and the run's page in
+    headless Chromium: the run, its task runs, its artifacts and the report images are shown.
     UCFNET_UI_SCREENSHOTS=DIR keeps the screenshots (docs/prefect.md shows one)."""
-    from prefect.client.orchestration import get_client
-    from prefect.settings import PREFECT_API_URL, temporary_settings
+    import httpx
     from prefect_ui import look_at_flow_run, prefect_server, require_browser
 
     from flows.artifacts import IMAGES_KEY, METRICS_KEY, STAGES_KEY
-    from flows.pipeline import pipeline_flow
 
     require_browser()
-    monkeypatch.setenv("PATH", _env()["PATH"])
     with prefect_server(tmp_path / "prefect") as base:
-        with temporary_settings(updates={PREFECT_API_URL: f"{base}/api"}):
-            state = pipeline_flow(root=str(project), retries=0, return_state=True)
-            run_id = state.state_details.flow_run_id
-            with get_client(sync_client=True) as client:
-                run_name = client.read_flow_run(run_id).name
-        assert state.is_completed()
+        env = {**_env(), "PREFECT_API_URL": f"{base}/api", "PREFECT_HOME": str(tmp_path / "prefect")}
+        flow = subprocess.run([sys.executable, "-m", "flows.pipeline", "--root", str(project), "--retries", "0"],
+                              cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+        assert flow.returncode == 0, flow.stdout + flow.stderr
+        runs = httpx.post(f"{base}/api/flow_runs/filter", json={"sort": "START_TIME_DESC", "limit": 1}).json()
+        assert runs and runs[0]["state_type"] == "COMPLETED", runs
         shots = Path(os.environ.get("UCFNET_UI_SCREENSHOTS") or tmp_path / "shots")
-        look = look_at_flow_run(base, str(run_id), run_name, "dvc-repro-evaluate",
+        look = look_at_flow_run(base, runs[0]["id"], runs[0]["name"], "dvc-repro-evaluate",
                                 [STAGES_KEY, METRICS_KEY, IMAGES_KEY], IMAGES_KEY, shots)
     assert "Completed" in look.texts["overview"] and "ucfnet-pipeline" in look.texts["overview"]
     assert {f"dvc-repro-{stage}" for stage in ("evaluate", "iterate", "mono_train")} <= set(
