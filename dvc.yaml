@@ -1,10 +1,40 @@
 # The UCFNet pipeline. Every stage is a thin script in stages/ over the ucfnet package;
 # every dep, param, out, metric and plot is named here. Rounds come from params.yaml `rounds`.
 stages:
+  validate:
+    desc: Check the whole params.yaml before any stage runs (a typo anywhere fails here, deleting nothing).
+    cmd: python -m stages.validate
+    deps:
+      - stages/__init__.py
+      - stages/validate.py
+      - ucfnet/__init__.py
+      - ucfnet/config.py
+      - ucfnet/errors.py
+      - ucfnet/io/__init__.py
+      - ucfnet/io/atomic.py
+      - ucfnet/io/jsonio.py
+      - ucfnet/io/pixel_limit.py
+      - ucfnet/models/__init__.py
+      - ucfnet/models/ops/__init__.py
+      - ucfnet/models/ops/switch.py
+      - ucfnet/runtime/__init__.py
+      - ucfnet/runtime/allocator.py
+      - ucfnet/runtime/devices.py
+      - ucfnet/runtime/paths.py
+      - ucfnet/runtime/precision.py
+      - ucfnet/runtime/seeding.py
+      - ucfnet/runtime/stage.py
+    params:
+      - params.yaml:              # every key: any edit re-runs the check
+    outs:
+      - runs/validate/params.json # the same for every valid params.yaml, so a valid edit re-runs only
+                                  # the stages whose own params changed
+
   prepare:
     desc: Generate the synthetic source and target domains and write the real Middlebury pair.
     cmd: python -m stages.prepare
     deps:
+      - runs/validate/params.json # every stage is downstream of validate, through prepare
       - stages/__init__.py
       - stages/prepare.py
       - ucfnet/__init__.py
@@ -21,6 +51,7 @@ stages:
       - ucfnet/errors.py
       - ucfnet/io/__init__.py
       - ucfnet/io/atomic.py
+      - ucfnet/io/pixel_limit.py
       - ucfnet/io/tables.py
       - ucfnet/models/__init__.py
       - ucfnet/models/ops/__init__.py
@@ -29,6 +60,7 @@ stages:
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
       - ucfnet/runtime/paths.py
+      - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
     params:
@@ -39,9 +71,9 @@ stages:
       - data/middlebury-motorcycle:
           persist: true
 
-  manifests:
-    desc: Resolve every dataset spec in params into a Parquet manifest.
-    cmd: python -m stages.manifests
+  source_manifests:
+    desc: Resolve the source-domain dataset specs (pretraining, area net) into Parquet manifests.
+    cmd: python -m stages.manifests --group source
     deps:
       - stages/__init__.py
       - stages/manifests.py
@@ -59,6 +91,7 @@ stages:
       - ucfnet/errors.py
       - ucfnet/io/__init__.py
       - ucfnet/io/atomic.py
+      - ucfnet/io/pixel_limit.py
       - ucfnet/io/tables.py
       - ucfnet/models/__init__.py
       - ucfnet/models/ops/__init__.py
@@ -67,20 +100,61 @@ stages:
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
       - ucfnet/runtime/paths.py
+      - ucfnet/runtime/precision.py
+      - ucfnet/runtime/seeding.py
+      - ucfnet/runtime/stage.py
+      - data/synthetic
+    params:
+      - pretrain.dataset
+      - area_net.dataset
+      - common.max_pixels
+    outs:
+      - data/manifests/source:
+          persist: true
+
+  target_manifests:
+    desc: Resolve the target, evaluation and mono dataset specs into Parquet manifests.
+    cmd: python -m stages.manifests --group targets
+    deps:
+      - stages/__init__.py
+      - stages/manifests.py
+      - ucfnet/__init__.py
+      - ucfnet/config.py
+      - ucfnet/data/__init__.py
+      - ucfnet/data/formats.py
+      - ucfnet/data/manifest.py
+      - ucfnet/data/motorcycle.py
+      - ucfnet/data/pairs.py
+      - ucfnet/data/prepare.py
+      - ucfnet/data/specs.py
+      - ucfnet/data/synthetic.py
+      - ucfnet/data/textures.py
+      - ucfnet/errors.py
+      - ucfnet/io/__init__.py
+      - ucfnet/io/atomic.py
+      - ucfnet/io/pixel_limit.py
+      - ucfnet/io/tables.py
+      - ucfnet/models/__init__.py
+      - ucfnet/models/ops/__init__.py
+      - ucfnet/models/ops/switch.py
+      - ucfnet/runtime/__init__.py
+      - ucfnet/runtime/allocator.py
+      - ucfnet/runtime/devices.py
+      - ucfnet/runtime/paths.py
+      - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
       - data/synthetic
       - data/middlebury-motorcycle
       - data/ingested            # pairs the Prefect ingest flow accepted (add pairs:data/ingested to targets)
     params:
-      - pretrain.dataset
-      - area_net.dataset
       - targets
       - evaluate.targets
       - mono.dataset
       - mono.test_pairs
+      - common.max_pixels
     outs:
-      - data/manifests:
+      - data/manifests/targets:
           persist: true
 
   pretrain:
@@ -102,11 +176,7 @@ stages:
       - ucfnet/data/textures.py
       - ucfnet/data/torch_datasets.py
       - ucfnet/errors.py
-      - ucfnet/io/__init__.py
-      - ucfnet/io/atomic.py
-      - ucfnet/io/checkpoints.py
-      - ucfnet/io/jsonio.py
-      - ucfnet/io/tables.py
+      - ucfnet/io
       - ucfnet/losses/__init__.py
       - ucfnet/losses/area.py
       - ucfnet/losses/stereo.py
@@ -119,7 +189,7 @@ stages:
       - ucfnet/training/live.py
       - ucfnet/training/schedules.py
       - ucfnet/training/stereo.py
-      - data/manifests
+      - data/manifests/source
       - data/synthetic
     params:
       - common
@@ -129,8 +199,9 @@ stages:
     outs:
       - runs/pretrain/model.pt:
           persist: true
-      - runs/pretrain/live:
+      - runs/pretrain/live:            # persistent: a resumed run keeps the curve up to its checkpoint
           cache: false
+          persist: true
     metrics:
       - metrics/pretrain.json:
           cache: false
@@ -164,7 +235,7 @@ stages:
       - ucfnet/training/live.py
       - ucfnet/training/schedules.py
       - ucfnet/training/stereo.py
-      - data/manifests
+      - data/manifests/source
       - data/synthetic
       - runs/pretrain/model.pt
     params:
@@ -174,8 +245,9 @@ stages:
     outs:
       - runs/area_net/model.pt:
           persist: true
-      - runs/area_net/live:
+      - runs/area_net/live:            # persistent: a resumed run keeps the curve up to its checkpoint
           cache: false
+          persist: true
     metrics:
       - metrics/area_net.json:
           cache: false
@@ -198,11 +270,7 @@ stages:
         - ucfnet/data/specs.py
         - ucfnet/errors.py
         - ucfnet/inference
-        - ucfnet/io/__init__.py
-        - ucfnet/io/atomic.py
-        - ucfnet/io/checkpoints.py
-        - ucfnet/io/jsonio.py
-        - ucfnet/io/tables.py
+        - ucfnet/io
         - ucfnet/metrics.py
         - ucfnet/models
         - ucfnet/pseudo_labels
@@ -211,15 +279,18 @@ stages:
         - ucfnet/runtime/datasets.py
         - ucfnet/runtime/devices.py
         - ucfnet/runtime/paths.py
+        - ucfnet/runtime/precision.py
         - ucfnet/runtime/seeding.py
         - ucfnet/runtime/stage.py
-        - data/manifests
+        - data/manifests/targets
         - data/synthetic
         - data/middlebury-motorcycle
         - ${item.predict_model}
       params:
         - common.device
         - common.num_threads
+        - common.max_pixels
+        - inference
         - rounds.${key}.predict_model
         - evaluate.exclude_beyond_max_disp
       outs:
@@ -251,6 +322,7 @@ stages:
         - ucfnet/io/atomic.py
         - ucfnet/io/checksums.py
         - ucfnet/io/jsonio.py
+        - ucfnet/io/pixel_limit.py
         - ucfnet/io/tables.py
         - ucfnet/metrics.py
         - ucfnet/models/__init__.py
@@ -265,9 +337,10 @@ stages:
         - ucfnet/runtime/datasets.py
         - ucfnet/runtime/devices.py
         - ucfnet/runtime/paths.py
+        - ucfnet/runtime/precision.py
         - ucfnet/runtime/seeding.py
         - ucfnet/runtime/stage.py
-        - data/manifests
+        - data/manifests/targets
         - data/synthetic               # the images: the sgbm filters match them
         - data/middlebury-motorcycle
         - runs/rounds/${key}/predictions
@@ -275,6 +348,7 @@ stages:
         - rounds.${key}.filter
         - rounds.${key}.threshold
         - rounds.${key}.predict_model
+        - common.max_pixels
         - sgbm
       outs:
         - runs/rounds/${key}/labels:
@@ -321,7 +395,7 @@ stages:
         - ucfnet/training/live.py
         - ucfnet/training/schedules.py
         - ucfnet/training/stereo.py
-        - data/manifests
+        - data/manifests/targets
         - data/synthetic
         - data/middlebury-motorcycle
         - runs/rounds/${key}/labels
@@ -344,6 +418,7 @@ stages:
             persist: true
         - runs/rounds/${key}/live:
             cache: false
+            persist: true
       metrics:
         - metrics/rounds/${key}/adapt.json:
             cache: false
@@ -367,6 +442,7 @@ stages:
       - ucfnet/io/__init__.py
       - ucfnet/io/atomic.py
       - ucfnet/io/jsonio.py
+      - ucfnet/io/pixel_limit.py
       - ucfnet/io/tables.py
       - ucfnet/metrics.py
       - ucfnet/models/__init__.py
@@ -378,10 +454,12 @@ stages:
       - ucfnet/runtime/datasets.py
       - ucfnet/runtime/devices.py
       - ucfnet/runtime/paths.py
+      - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
       - runs/rounds
       - metrics/rounds
+      - data/manifests/targets    # the target pairs the ledger lists
     params:
       - iterate
     outs:
@@ -409,11 +487,7 @@ stages:
       - ucfnet/data/torch_datasets.py
       - ucfnet/errors.py
       - ucfnet/inference
-      - ucfnet/io/__init__.py
-      - ucfnet/io/atomic.py
-      - ucfnet/io/checkpoints.py
-      - ucfnet/io/jsonio.py
-      - ucfnet/io/tables.py
+      - ucfnet/io
       - ucfnet/losses
       - ucfnet/metrics.py
       - ucfnet/models
@@ -426,10 +500,11 @@ stages:
       - ucfnet/runtime/datasets.py
       - ucfnet/runtime/devices.py
       - ucfnet/runtime/paths.py
+      - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
       - ucfnet/training
-      - data/manifests
+      - data/manifests/targets
       - data/synthetic
       - runs/iterate
     params:
@@ -468,11 +543,7 @@ stages:
       - ucfnet/evaluation/sparsification.py
       - ucfnet/evaluation/teacher.py
       - ucfnet/inference
-      - ucfnet/io/__init__.py
-      - ucfnet/io/atomic.py
-      - ucfnet/io/checkpoints.py
-      - ucfnet/io/jsonio.py
-      - ucfnet/io/tables.py
+      - ucfnet/io
       - ucfnet/metrics.py
       - ucfnet/models
       - ucfnet/pseudo_labels/__init__.py
@@ -483,9 +554,10 @@ stages:
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
       - ucfnet/runtime/paths.py
+      - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
-      - data/manifests
+      - data/manifests/targets
       - data/synthetic
       - data/middlebury-motorcycle
       - runs/pretrain/model.pt
@@ -495,6 +567,8 @@ stages:
     params:
       - common.device
       - common.num_threads
+      - common.max_pixels
+      - inference
       - evaluate
       - sgbm
     outs:

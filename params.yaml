@@ -5,6 +5,7 @@ common:
   seed: 0
   num_threads: 2        # torch intra-op threads on CPU (0 = torch's default)
   mixed_precision: false  # autocast on CUDA only
+  max_pixels: 16000000  # an image above this many pixels is refused from its header (ingest quarantines it)
 
 prepare:
   source:               # SceneFlow-like synthetic source domain (with ground truth)
@@ -55,6 +56,7 @@ pretrain:
   loss_weights: {stage3: 0.5, stage2: 0.7, stage1: 1.0, refined: 1.0}
   checkpoint_every: 100
   num_workers: 0
+  init_checkpoint: null  # a ucfnet checkpoint to start from (ucfnet import-cfnet); not the paper's
 
 area_net:
   dataset: synthetic-source
@@ -123,6 +125,9 @@ evaluate:
 
 # OpenCV SGBM with a left-right check: the classical baseline of the evaluation, and the proxy the
 # sgbm / sgbm_area filters label with (not the paper's method).
+inference:             # the predict and evaluate stages (ucfnet infer/evaluate: --precision)
+  precision: fp32       # fp32 | bf16 (autocast; docs/performance.md)
+
 sgbm:
   num_disparities: 64
   block_size: 5

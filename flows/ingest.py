@@ -30,12 +30,12 @@ from ucfnet.evaluation.report import Table, markdown_table
 SUMMARY_KEY = "ucfnet-ingest"
 
 #: stages re-run after an ingest even if DVC does not track data/ingested as their dependency:
-#: ``manifests`` rescans every target spec, so new pairs reach the rounds; when nothing it
+#: ``target_manifests`` rescans every target spec, so new pairs reach the rounds; when nothing it
 #: reads changed its outputs stay identical and DVC skips everything downstream
-DEFAULT_REFRESH = ("manifests",)
+DEFAULT_REFRESH = ("target_manifests",)
 
 #: what the ingest keeps under DVC inside the target folder (each with its own ``.dvc`` file, so the
-#: folder itself, a dependency of the ``manifests`` stage, exists in every clone)
+#: folder itself, a dependency of the ``target_manifests`` stage, exists in every clone)
 TRACKED = ("left", "right", "manifest.parquet")
 
 

@@ -64,13 +64,14 @@ def task_runner(n_workers: int = 2, dask_address: str | None = None, processes: 
 
 @task(cache_policy=NO_CACHE, task_run_name="predict-shard-{index}")
 def predict_shard(checkpoint: str, pairs: list[StereoPair], shard_dir: str, device: str, index: int,
-                  torch_threads: int = 1) -> list[dict[str, Any]]:
-    """Load the checkpoint once, predict the shard into ``shard_dir`` and return its table rows."""
+                  torch_threads: int = 1, reuse_from: str | None = None) -> list[dict[str, Any]]:
+    """Load the checkpoint once, predict the shard into ``shard_dir`` and return its table rows;
+    pairs the store ``reuse_from`` holds from the same model are taken from it."""
     if torch_threads > 0:
         torch.set_num_threads(torch_threads)  # one worker, one core: no oversubscription
     target = resolve_device(device)
     model = load_checkpoint(checkpoint, target)
-    predict_pairs(model, pairs, shard_dir, target)
+    predict_pairs(model, pairs, shard_dir, target, reuse_from=reuse_from)
     get_run_logger().info("shard %d: %d pairs predicted into %s", index, len(pairs), shard_dir)
     return read_table(Path(shard_dir) / PREDICTIONS_TABLE, PREDICTION_SCHEMA, "prediction store").to_pylist()
 
@@ -104,7 +105,7 @@ def _predict_on_dask(checkpoint: str, dataset: str, root: str, data_root: str, o
     with atomic_directory(base / out_dir) as store:
         shard_dirs = [store / f"shard-{k:05d}" for k in range(len(shards))]
         futures = [
-            predict_shard.submit(checkpoint, pairs, str(shard_dir), device, k, torch_threads)
+            predict_shard.submit(checkpoint, pairs, str(shard_dir), device, k, torch_threads, str(base / out_dir))
             for k, (pairs, shard_dir) in enumerate(zip(shards, shard_dirs))
         ]
         rows = [row for future in futures for row in future.result()]  # shard order = pair order

@@ -19,7 +19,7 @@ from ucfnet.training.stereo import stereo_dataset
 def main() -> None:
     ctx = start_stage("area_net", trains=True)
     params, area_params = ctx.params, ctx.params.area_net
-    pairs = dataset_pairs(area_params.dataset)
+    pairs = dataset_pairs(area_params.dataset, "source")
     stereo = load_checkpoint(PRETRAINED_MODEL).stereo
     area = AreaUncertaintyNet(width=params.area_model.width, disparity_scale=float(stereo.config["max_disp"]))
     schedule = AreaSchedule.from_params(area_params, len(pairs))

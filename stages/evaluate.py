@@ -10,6 +10,7 @@ from ucfnet.evaluation.engine import run_evaluation
 from ucfnet.evaluation.inputs import EvaluationInputs, RoundInputs, SparsificationSettings
 from ucfnet.io.atomic import atomic_copy, atomic_directory
 from ucfnet.runtime.paths import AREA_MODEL, DATA_ROOT, METRICS, RUNS, round_dir
+from ucfnet.runtime.precision import set_precision
 from ucfnet.runtime.stage import run_stage, start_stage
 
 REPORT_DIR = Path("docs") / "report"
@@ -24,6 +25,7 @@ def _copy_tree(source: Path, target: Path) -> None:
 def main() -> None:
     ctx = start_stage("evaluate")
     params = ctx.params
+    set_precision(params.inference.precision)
     models = {"pretrained": AREA_MODEL}
     models.update({name: round_dir(name) / "model.pt" for name in params.round_names})
     inputs = EvaluationInputs(

@@ -1,15 +1,25 @@
-"""DVC stage `manifests`: one Parquet manifest per dataset spec named in params."""
+"""DVC stages `source_manifests` and `target_manifests`: one Parquet manifest per dataset spec of a group.
+
+    python -m stages.manifests --group source    # pretrain.dataset, area_net.dataset
+    python -m stages.manifests --group targets   # targets, evaluate.targets, mono.dataset
+"""
 
 from __future__ import annotations
 
+import argparse
+
 from ucfnet.data.prepare import write_manifests
+from ucfnet.data.specs import MANIFEST_GROUPS
 from ucfnet.runtime.paths import DATA_ROOT
 from ucfnet.runtime.stage import run_stage, start_stage
 
 
 def main() -> None:
-    ctx = start_stage("manifests")
-    write_manifests(ctx.params, DATA_ROOT)
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--group", required=True, choices=MANIFEST_GROUPS)
+    group = parser.parse_args().group
+    ctx = start_stage(f"{'source' if group == 'source' else 'target'}_manifests")
+    write_manifests(ctx.params, DATA_ROOT, group)
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ from ucfnet.io.jsonio import write_json
 from ucfnet.pseudo_labels.ledger import prediction_metrics
 from ucfnet.runtime.datasets import target_pairs
 from ucfnet.runtime.paths import METRICS, round_dir
+from ucfnet.runtime.precision import set_precision
 from ucfnet.runtime.stage import parse_round, run_stage, start_stage
 
 
@@ -15,10 +16,11 @@ def main() -> None:
     round_name = parse_round(__doc__)
     ctx = start_stage(f"predict@{round_name}")
     round_params = ctx.params.rounds[round_name]
+    set_precision(ctx.params.inference.precision)
     pairs = target_pairs(ctx.params)
     checkpoint = load_checkpoint(round_params.predict_model, ctx.device)
     out_dir = round_dir(round_name) / "predictions"
-    predict_pairs(checkpoint, pairs, out_dir, ctx.device)
+    predict_pairs(checkpoint, pairs, out_dir, ctx.device, reuse_from=out_dir)  # only new pairs, same model
     # Round metrics follow evaluate's protocol: every valid ground-truth pixel unless told otherwise.
     max_disp = float(checkpoint.stereo.config["max_disp"]) if ctx.params.evaluate.exclude_beyond_max_disp else None
     write_json(METRICS / "rounds" / round_name / "predict.json", prediction_metrics(out_dir, pairs, max_disp))

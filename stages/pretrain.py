@@ -8,7 +8,9 @@ from ucfnet.config import Params, params_hash
 from ucfnet.data.generated import GeneratedStereoDataset
 from ucfnet.data.pairs import StereoPair
 from ucfnet.data.synthetic import SyntheticSpec
-from ucfnet.io.checkpoints import save_checkpoint
+from ucfnet.errors import CheckpointError
+from ucfnet.io.checkpoints import load_checkpoint, save_checkpoint
+from ucfnet.io.checksums import file_checksum
 from ucfnet.io.jsonio import write_json
 from ucfnet.models.stereo.network import UCFNet
 from ucfnet.runtime.datasets import dataset_pairs
@@ -29,14 +31,34 @@ def training_items(params: Params, pairs: list[StereoPair]) -> Dataset:
     return stereo_dataset(pairs, section.crop, augment=True, seed=params.common.seed)
 
 
+def initial_model(params: Params) -> UCFNet:
+    """A fresh network (ReLU, for switch training), or the one in ``pretrain.init_checkpoint``,
+    whose architecture must be the ``model`` section's."""
+    model_params, path = params.model, params.pretrain.init_checkpoint
+    wanted = {"max_disp": model_params.max_disp, "width": model_params.width,
+              "cascade_planes": list(model_params.cascade_planes), "refinement": model_params.refinement}
+    if path is None:
+        return UCFNet(activation="relu", **wanted)
+    stereo = load_checkpoint(path).stereo
+    if not isinstance(stereo, UCFNet):
+        raise CheckpointError(f"pretrain.init_checkpoint {path}: it holds no UCFNet stereo network")
+    found = {key: list(value) if isinstance(value, tuple) else value
+             for key, value in stereo.config.items() if key in wanted}
+    differ = {key: (found.get(key), value) for key, value in wanted.items() if found.get(key) != value}
+    if differ:
+        raise CheckpointError(
+            f"pretrain.init_checkpoint {path}: its network differs from params.yaml `model`: "
+            + ", ".join(f"{key} {have} (model.{key} {want})" for key, (have, want) in differ.items())
+            + "; set the model section to the checkpoint's architecture"
+        )
+    return stereo
+
+
 def main() -> None:
     ctx = start_stage("pretrain", trains=True)
     params, model_params, train_params = ctx.params, ctx.params.model, ctx.params.pretrain
-    pairs = dataset_pairs(train_params.dataset)
-    model = UCFNet(
-        max_disp=model_params.max_disp, width=model_params.width, activation="relu",
-        cascade_planes=model_params.cascade_planes, refinement=model_params.refinement,
-    )
+    pairs = dataset_pairs(train_params.dataset, "source")
+    model = initial_model(params)
     schedule = PretrainSchedule.from_params(train_params, len(pairs), refinement=model_params.refinement)
     out_dir = RUNS / "pretrain"
     resume = resume_path(out_dir, params_hash(params.model), params_hash(train_params), params.common.seed)
@@ -50,6 +72,7 @@ def main() -> None:
     write_json(METRICS / "pretrain.json", {
         "steps": result.global_step, "final_loss": result.final_loss, "n_pairs": len(pairs),
         "scenes": train_params.scenes,
+        "init_sha256": None if train_params.init_checkpoint is None else file_checksum(train_params.init_checkpoint),
     })
     finish_training(resume)
 

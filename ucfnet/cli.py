@@ -10,9 +10,19 @@ from pathlib import Path
 from ucfnet.errors import DatasetError, InputFileError, UCFNetError
 
 
+def _runtime(args: argparse.Namespace) -> None:
+    """The process-wide settings of infer and evaluate: the pixel limit and the precision."""
+    from ucfnet.io.pixel_limit import set_max_pixels
+    from ucfnet.runtime.precision import set_precision
+
+    set_max_pixels(args.max_pixels)
+    set_precision(args.precision)
+
+
 def _infer(args: argparse.Namespace) -> None:
     from ucfnet.inference.predictor import infer_to_directory
 
+    _runtime(args)
     if args.out.exists() and not args.out.is_dir():
         raise InputFileError(f"--out {args.out}: exists and is not a directory (infer writes a folder of maps)")
     written = infer_to_directory(args.checkpoint, args.left, args.right, args.out, device=args.device)
@@ -23,6 +33,7 @@ def _infer(args: argparse.Namespace) -> None:
 def _evaluate(args: argparse.Namespace) -> None:
     from ucfnet.evaluation.scoring import evaluate_checkpoint, format_metrics_table
 
+    _runtime(args)
     result = evaluate_checkpoint(
         args.checkpoint, args.dataset, args.data_root, device=args.device, non_occluded=args.non_occluded,
         exclude_beyond_max_disp=args.exclude_beyond_max_disp,
@@ -69,6 +80,23 @@ def _import_cfnet(args: argparse.Namespace) -> None:
     print(format_summary(result, args.out))
 
 
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text}: expected a positive number")
+    return value
+
+
+def _runtime_arguments(parser: argparse.ArgumentParser) -> None:
+    from ucfnet.io.pixel_limit import DEFAULT_MAX_PIXELS
+    from ucfnet.runtime.precision import PRECISIONS
+
+    parser.add_argument("--precision", choices=PRECISIONS, default="fp32",
+                        help="prediction arithmetic: fp32, or bf16 autocast (default: fp32)")
+    parser.add_argument("--max-pixels", type=_positive_int, default=DEFAULT_MAX_PIXELS,
+                        help=f"refuse an image above this many pixels, from its header (default: {DEFAULT_MAX_PIXELS})")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for tests and docs)."""
     parser = argparse.ArgumentParser(prog="ucfnet", description=__doc__)
@@ -80,6 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     infer.add_argument("right", type=Path, help="right image")
     infer.add_argument("--out", required=True, type=Path, help="output folder")
     infer.add_argument("--device", default="auto", help="auto, cpu or cuda:N (default: auto)")
+    _runtime_arguments(infer)
     infer.set_defaults(run=_infer)
 
     evaluate = sub.add_parser("evaluate", help="EPE, D1, bad-1/2/3 of a checkpoint on a labelled dataset")
@@ -96,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
                           help="leave out ground truth at or beyond the network's max_disp (default: score every"
                                " valid pixel, as the benchmarks do)")
     evaluate.add_argument("--device", default="auto", help="auto, cpu or cuda:N (default: auto)")
+    _runtime_arguments(evaluate)
     evaluate.set_defaults(run=_evaluate)
 
     seeds = sub.add_parser("seeds", help="mean ± std over seeds of the DVC experiments (dvc exp show)")

@@ -18,6 +18,7 @@ import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ucfnet.errors import ConfigError
+from ucfnet.io.pixel_limit import DEFAULT_MAX_PIXELS
 
 PositiveInt = Annotated[int, Field(gt=0)]
 NonNegativeInt = Annotated[int, Field(ge=0)]
@@ -50,6 +51,7 @@ class CommonParams(Section):
     seed: NonNegativeInt = 0
     num_threads: NonNegativeInt = 2
     mixed_precision: bool = False
+    max_pixels: PositiveInt = DEFAULT_MAX_PIXELS  # an image above it is refused from its header
 
     @field_validator("device")
     @classmethod
@@ -121,6 +123,9 @@ class PretrainParams(Section):
     )
     checkpoint_every: PositiveInt = 200
     num_workers: NonNegativeInt = 0
+    # a ucfnet checkpoint (e.g. from `ucfnet import-cfnet`) to start from instead of random weights;
+    # with every *_epochs 0 it is the pre-trained model as it is (not in the paper)
+    init_checkpoint: str | None = None
 
     @field_validator("loss_weights")
     @classmethod
@@ -134,8 +139,8 @@ class PretrainParams(Section):
 
     @model_validator(mode="after")
     def _some_training(self) -> PretrainParams:
-        if self.relu_epochs + self.mish_epochs + self.refine_epochs == 0:
-            raise ValueError("relu_epochs + mish_epochs + refine_epochs must be positive")
+        if self.relu_epochs + self.mish_epochs + self.refine_epochs == 0 and self.init_checkpoint is None:
+            raise ValueError("relu_epochs + mish_epochs + refine_epochs must be positive (or set init_checkpoint)")
         return self
 
 
@@ -217,6 +222,11 @@ class EvaluateParams(Section):
     exclude_beyond_max_disp: bool = False
 
 
+class InferenceParams(Section):
+    # Arithmetic of prediction (predict and evaluate stages): fp32, or bf16 autocast (CPU and CUDA).
+    precision: Literal["fp32", "bf16"] = "fp32"
+
+
 class Params(Section):
     """The whole params.yaml, one attribute per section (grouped by stage)."""
 
@@ -231,6 +241,7 @@ class Params(Section):
     iterate: IterateParams = Field(default_factory=IterateParams)
     mono: MonoParams = Field(default_factory=MonoParams)
     evaluate: EvaluateParams = Field(default_factory=EvaluateParams)
+    inference: InferenceParams = Field(default_factory=InferenceParams)
     sgbm: SgbmParams = Field(default_factory=SgbmParams)
 
     @field_validator("rounds")

@@ -129,7 +129,7 @@ def test_unlabelled_pairs_skip_and_record_bad_files(tmp_path):
     assert "no right image" in reasons["only_left.png"]
     assert "differs" in reasons["small.png"]
     assert "corrupt" in reasons["broken.png"]
-    table = rejected_path("pairs-drive", tmp_path)
+    table = rejected_path("pairs-drive", tmp_path, "targets")
     assert len(resolve_dataset(f"pairs:{root}", tmp_path, rejected_table=table)) == 3
     assert {r.path.name for r in read_rejected(table)} == set(reasons)
 
@@ -233,3 +233,17 @@ def test_duplicate_pairs_in_a_labelled_dataset(tmp_path):
     _scene(tmp_path / "mb", "b", 1)
     with pytest.raises(DatasetError, match="identical"):
         resolve_dataset(f"middlebury:{tmp_path / 'mb'}", tmp_path)
+
+
+def test_two_specs_of_one_manifest_name_are_an_error_naming_both(tmp_path):
+    import yaml
+
+    from ucfnet.config import parse_params
+    from ucfnet.data.prepare import manifest_specs
+
+    data = yaml.safe_load((Path(__file__).resolve().parents[1] / "fixtures" / "params_tiny.yaml").read_text())
+    data["targets"] = ["pairs:a/drive", "pairs:b/drive"]
+    params = parse_params(data)
+    with pytest.raises(DatasetError, match=r"'pairs:a/drive' and 'pairs:b/drive' would share the manifest name"):
+        manifest_specs(params, "targets")
+    assert manifest_specs(params, "source") == [params.pretrain.dataset]

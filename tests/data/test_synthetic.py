@@ -169,11 +169,13 @@ def _tiny_params(**mono: object) -> Params:
 
 def test_prepare_builtin_datasets_writes_data_and_manifests(tmp_path):
     params = _tiny_params(test_pairs=1)
-    (tmp_path / "manifests").mkdir()
-    (tmp_path / "manifests" / "kitti2015-x.parquet").write_bytes(b"another dataset's manifest")
+    (tmp_path / "manifests" / "targets").mkdir(parents=True)
+    (tmp_path / "manifests" / "targets" / "kitti2015-x.parquet").write_bytes(b"another dataset's manifest")
     prepare_builtin_datasets(params.prepare, tmp_path)
-    manifests = write_manifests(params, tmp_path)
-    assert (tmp_path / "manifests" / "kitti2015-x.parquet").exists()  # left alone
+    source = write_manifests(params, tmp_path, "source")
+    manifests = {**source, **write_manifests(params, tmp_path, "targets")}
+    assert (tmp_path / "manifests" / "targets" / "kitti2015-x.parquet").exists()  # left alone
+    assert list(source) == ["synthetic-source"] and source["synthetic-source"].parent.name == "source"
     counts = {name: len(read_manifest(path)) for name, path in manifests.items()}
     assert counts == {"synthetic-source": 3, "synthetic-target": 2, "middlebury-motorcycle": 1,
                       "synthetic-holdout": 2}
@@ -193,8 +195,11 @@ def test_prepare_builtin_datasets_writes_data_and_manifests(tmp_path):
 def test_held_out_split_follows_the_mono_dataset_param(tmp_path):
     params = _tiny_params(dataset="synthetic-source", test_pairs=2)
     prepare_builtin_datasets(params.prepare, tmp_path)
-    manifests = write_manifests(params, tmp_path)
+    manifests = write_manifests(params, tmp_path, "targets")
     assert [p.split for p in read_manifest(manifests["synthetic-source"])] == ["train", "test", "test"]
+    # pre-training reads its own group's manifest: every source pair, none held out for mono
+    pretraining = write_manifests(params, tmp_path, "source")
+    assert {p.split for p in read_manifest(pretraining["synthetic-source"])} == {"train"}
     assert {p.split for p in read_manifest(manifests["synthetic-target"])} == {"train"}
 
 

@@ -106,7 +106,7 @@ def test_crash_after_copy_then_rerun(prefect_server, tmp_path: Path, monkeypatch
 
 
 def test_new_pairs_start_the_pipeline(prefect_server, tmp_path: Path) -> None:
-    # Like the real project: `manifests` rescans the data but does not list data/ingested as a
+    # Like the real project: `target_manifests` rescans the data but does not list data/ingested as a
     # dependency, so the ingest forces it; `adapt` re-runs only because its output changed.
     env = {**os.environ, "DVC_NO_ANALYTICS": "1"}
     subprocess.run(["git", "init", "-q"], cwd=tmp_path, check=True, env=env)
@@ -115,14 +115,14 @@ def test_new_pairs_start_the_pipeline(prefect_server, tmp_path: Path) -> None:
         "import pathlib, sys\n"
         "name = sys.argv[1]\n"
         "open('ran.log', 'a').write(name + '\\n')\n"
-        "if name == 'manifests':\n"
+        "if name == 'target_manifests':\n"
         "    n = len(list(pathlib.Path('data/ingested/left').iterdir()))\n"
         "    pathlib.Path('count.txt').write_text(str(n))\n"
         "else:\n"
         "    pathlib.Path('adapted.txt').write_text(pathlib.Path('count.txt').read_text())\n"
     )
     (tmp_path / "dvc.yaml").write_text(
-        f"stages:\n  manifests:\n    cmd: {PY} step.py manifests\n    outs:\n      - count.txt\n"
+        f"stages:\n  target_manifests:\n    cmd: {PY} step.py target_manifests\n    outs:\n      - count.txt\n"
         f"  adapt:\n    cmd: {PY} step.py adapt\n    deps:\n      - count.txt\n"
         "    outs:\n      - adapted.txt\n"
     )
@@ -135,7 +135,7 @@ def test_new_pairs_start_the_pipeline(prefect_server, tmp_path: Path) -> None:
     assert summary["accepted"] == 1 and (tmp_path / "adapted.txt").read_text() == "3"
     summary = ingest_flow(root=str(tmp_path), min_age_seconds=0, stage_retries=0)
     assert summary["accepted"] == 0 and summary["resumed"] == []  # nothing new, up to date: no run
-    assert (tmp_path / "ran.log").read_text().split() == ["manifests", "adapt"] * 2
+    assert (tmp_path / "ran.log").read_text().split() == ["target_manifests", "adapt"] * 2
     # A run killed after its pairs were committed leaves the project stale (here: adapt's output
     # gone); the next scheduled run, with nothing new, resumes the pipeline.
     (tmp_path / "adapted.txt").unlink()

@@ -13,7 +13,7 @@ import torch
 from torch import nn
 
 from ucfnet.colorize import colorize_disparity, colorize_error, colorize_uncertainty, write_png
-from ucfnet.data.formats import read_pfm, write_image
+from ucfnet.data.formats import read_image, read_pfm, write_image
 from ucfnet.data.pairs import StereoPair
 from ucfnet.errors import InputFileError
 from ucfnet.inference.predictor import infer_to_directory, predict_pair, predict_pairs
@@ -25,9 +25,11 @@ from ucfnet.inference.store import (
     read_prediction,
     read_prediction_table,
 )
-from ucfnet.io.checkpoints import Checkpoint, save_checkpoint
+from ucfnet.io.checkpoints import Checkpoint, load_checkpoint, save_checkpoint
+from ucfnet.io.checksums import file_checksum
 from ucfnet.models.area.network import AreaUncertaintyNet
 from ucfnet.models.stereo.network import UCFNet
+from ucfnet.runtime.precision import set_precision
 
 MAX_DISP = 32
 
@@ -148,7 +150,7 @@ def test_infer_to_directory_writes_input_resolution_maps(tmp_path):
     checkpoint = save_checkpoint(tmp_path / "model.pt", stereo=stereo, area=area)
     pair = _pair_files(tmp_path, "x", 3, (27, 45))
     written = infer_to_directory(checkpoint, pair.left, pair.right, tmp_path / "out", "cpu")
-    assert set(written) == {"disparity", "uncertainty_pixel", "uncertainty_area", "disparity_png"}
+    assert set(written) == {"disparity", "uncertainty_pixel", "uncertainty_area", "disparity_png", "record"}
     assert read_pfm(written["disparity"]).shape == (27, 45)
     assert read_pfm(written["uncertainty_area"]).shape == (27, 45)
     assert cv2.imread(str(written["disparity_png"])).shape == (27, 45, 3)
@@ -185,3 +187,100 @@ def test_colour_maps_mark_invalid_pixels_black_and_write_png(tmp_path):
 
 def test_prediction_shape_property():
     assert Prediction(np.zeros((3, 4), np.float32), np.zeros((3, 4), np.float32)).shape == (3, 4)
+
+
+class CountingStereo(EncodedStereo):
+    calls = 0
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor) -> dict[str, torch.Tensor]:
+        CountingStereo.calls += 1
+        return super().forward(left, right)
+
+
+def _saved(tmp_path: Path, name: str, offset: float = 0.0) -> Checkpoint:
+    """A checkpoint file (for its checksum) whose network is the counting stand-in."""
+    stereo = UCFNet(max_disp=MAX_DISP, width=0.125)
+    with torch.no_grad():
+        next(stereo.parameters()).add_(offset)
+    path = save_checkpoint(tmp_path / name, stereo=stereo)
+    return Checkpoint(stereo=CountingStereo(), path=path)
+
+
+def test_only_new_pairs_are_predicted_when_the_model_is_unchanged(tmp_path):
+    out = tmp_path / "predictions"
+    old = [_pair_files(tmp_path, f"p{k}", 10 * k) for k in range(3)]
+    model = _saved(tmp_path, "model.pt")
+    CountingStereo.calls = 0
+    first = predict_pairs(model, old, out, reuse_from=out)
+    assert CountingStereo.calls == 3 and set(first["model_sha256"]) == {file_checksum(model.path)}
+    before = {pair.pair_id: (out / f"{pair.pair_id}.npz").read_bytes() for pair in old}
+    new = _pair_files(tmp_path, "p9", 90)
+    CountingStereo.calls = 0
+    second = predict_pairs(model, [*old, new], out, reuse_from=out)
+    assert CountingStereo.calls == 1  # only the new pair
+    assert list(second["pair_id"]) == ["p0", "p1", "p2", "p9"]
+    assert second.iloc[:3].drop(columns="npz").equals(first.drop(columns="npz"))  # reused rows as they were
+    assert all((out / f"{pair.pair_id}.npz").read_bytes() == before[pair.pair_id] for pair in old)
+    # a changed model file re-predicts every pair; so does another precision
+    CountingStereo.calls = 0
+    predict_pairs(_saved(tmp_path, "other.pt", offset=0.5), [*old, new], out, reuse_from=out)
+    assert CountingStereo.calls == 4
+    CountingStereo.calls = 0
+    set_precision("bf16")
+    try:
+        predict_pairs(_saved(tmp_path, "other.pt", offset=0.5), [*old, new], out, reuse_from=out)
+    finally:
+        set_precision("fp32")
+    assert CountingStereo.calls == 4
+    assert set(read_prediction_table(out)["precision"]) == {"bf16"}
+
+
+def test_a_store_from_before_the_model_key_is_predicted_again(tmp_path):
+    out = tmp_path / "predictions"
+    pairs = [_pair_files(tmp_path, "p0", 0)]
+    model = _saved(tmp_path, "model.pt")
+    predict_pairs(model, pairs, out)
+    table = pq.read_table(out / PREDICTIONS_TABLE)
+    pq.write_table(table.drop(["model_sha256"]), out / PREDICTIONS_TABLE)  # an older store's layout
+    CountingStereo.calls = 0
+    predict_pairs(model, pairs, out, reuse_from=out)
+    assert CountingStereo.calls == 1 and read_prediction_table(out)["model_sha256"].notna().all()
+
+
+def test_bf16_prediction_is_close_to_fp32():
+    stereo = UCFNet(max_disp=MAX_DISP, width=0.125).eval()
+    left, right = _image(0, (32, 64)), _image(1, (32, 64))
+    reference = predict_pair(Checkpoint(stereo=stereo), left, right)
+    set_precision("bf16")
+    try:
+        low = predict_pair(Checkpoint(stereo=stereo), left, right)
+    finally:
+        set_precision("fp32")
+    assert low.disparity.dtype == np.float32 and np.isfinite(low.disparity).all()
+    assert not np.array_equal(low.disparity, reference.disparity)  # it did run in bf16
+    assert np.abs(low.disparity - reference.disparity).mean() < 0.05 * MAX_DISP  # untrained: accuracy is benchmarked
+    with pytest.raises(ValueError, match="precision 'fp16'"):
+        set_precision("fp16")
+
+
+def test_two_infer_runs_into_one_folder_leave_one_runs_whole_set(tmp_path):
+    import json
+    import threading
+
+    checkpoints = [save_checkpoint(tmp_path / f"m{k}.pt", stereo=UCFNet(max_disp=MAX_DISP, width=0.125))
+                   for k in range(2)]
+    pairs = [_pair_files(tmp_path, f"x{k}", 3 + 10 * k, (24, 40)) for k in range(2)]
+    out = tmp_path / "out"
+    threads = [threading.Thread(target=infer_to_directory, args=(c, p.left, p.right, out, "cpu"))
+               for c, p in zip(checkpoints, pairs)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    record = json.loads((out / "infer.json").read_text())
+    winner = next(k for k in range(2) if record["left"] == str(pairs[k].left))
+    assert record["model_sha256"] == file_checksum(checkpoints[winner])
+    expected = predict_pair(load_checkpoint(checkpoints[winner]), read_image(pairs[winner].left),
+                            read_image(pairs[winner].right))
+    np.testing.assert_allclose(read_pfm(out / "disparity.pfm"), expected.disparity, atol=1e-4)
+    np.testing.assert_allclose(read_pfm(out / "uncertainty_pixel.pfm"), expected.sigma, atol=1e-4)

@@ -23,7 +23,8 @@ TINY = ROOT / "tests" / "fixtures" / "params_tiny.yaml"
 pytestmark = pytest.mark.slow
 
 ALL_STAGES = {
-    "prepare", "manifests", "pretrain", "area_net", "predict@r1", "filter@r1", "adapt@r1",
+    "validate", "prepare", "source_manifests", "target_manifests",
+    "pretrain", "area_net", "predict@r1", "filter@r1", "adapt@r1",
     "predict@r2", "filter@r2", "adapt@r2", "iterate", "mono_train", "evaluate",
 }
 
@@ -158,7 +159,8 @@ def test_threshold_change_reruns_round_two_onward(project: Path, first_repro: su
     diff = run(["dvc", "params", "diff"], project).stdout
     assert "rounds.r2.threshold" in diff and "0.35" in diff
     result = run(["dvc", "repro"], project)
-    assert ran_stages(result.stdout) == {"filter@r2", "adapt@r2", "iterate", "mono_train", "evaluate"}
+    # validate checks every edit; its output is unchanged, so only the stages reading the key re-run
+    assert ran_stages(result.stdout) == {"validate", "filter@r2", "adapt@r2", "iterate", "mono_train", "evaluate"}
     run(["git", "checkout", "--", "params.yaml", "dvc.lock"], project)
     run(["dvc", "checkout", "-q"], project, check=False)
 
@@ -184,3 +186,21 @@ def test_bad_params_fail_before_work(project: Path, first_repro: subprocess.Comp
     # persist: true outs and atomic writes: the failed stage left the earlier model in place
     assert (project / "runs" / "pretrain" / "model.pt").stat().st_mtime_ns == before
 
+
+
+def test_a_typo_anywhere_fails_first_and_deletes_nothing(project: Path, first_repro: subprocess.CompletedProcess[str]) -> None:
+    params = yaml.safe_load((project / "params.yaml").read_text())
+    params["rounds"]["r1"]["treshold"] = params["rounds"]["r1"].pop("threshold")  # read by filter@r1
+    params["foo"] = 1                                                              # read by no stage
+    (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    kept = ["metrics/rounds/r1/labels.json", "metrics/pretrain.json", "runs/pretrain/live/plots/metrics/loss.tsv",
+            "runs/rounds/r1/live/plots/metrics/loss.tsv", "runs/rounds/r1/labels/labels.parquet"]
+    before = {name: (project / name).read_bytes() for name in kept}
+    result = run(["dvc", "repro"], project, check=False)
+    run(["git", "checkout", "--", "params.yaml"], project)
+    output = result.stdout + result.stderr
+    assert result.returncode != 0 and ran_stages(result.stdout) == {"validate"}
+    assert "unknown key 'treshold'" in output and "unknown key 'foo'" in output
+    assert {name: (project / name).read_bytes() for name in kept} == before  # nothing deleted or rewritten
+    # fixed: the check runs again, writes the same output, and nothing downstream is stale
+    assert ran_stages(run(["dvc", "repro"], project).stdout) == {"validate"}

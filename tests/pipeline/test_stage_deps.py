@@ -17,7 +17,8 @@ STAGES = stages_of(ROOT / "dvc.yaml")
 
 def test_every_stage_of_dvc_yaml_is_checked() -> None:
     assert {stage.name for stage in STAGES} == {
-        "prepare", "manifests", "pretrain", "area_net", "predict", "filter", "adapt", "iterate", "mono_train",
+        "validate", "prepare", "source_manifests", "target_manifests",
+        "pretrain", "area_net", "predict", "filter", "adapt", "iterate", "mono_train",
         "evaluate",
     }
 
@@ -63,6 +64,8 @@ def test_runtime_imports_no_network_loss_or_dataset() -> None:
     loaded = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
                             check=True).stdout.split()
     assert "ucfnet.runtime.stage" in loaded and "ucfnet.config" in loaded
-    heavy = [m for m in loaded if m.startswith(("ucfnet.models", "ucfnet.training", "ucfnet.losses", "ucfnet.data"))]
+    switch = {"ucfnet.models", "ucfnet.models.ops", "ucfnet.models.ops.switch"}  # the kernel switch alone (light)
+    heavy = [m for m in loaded if m.startswith(("ucfnet.models", "ucfnet.training", "ucfnet.losses", "ucfnet.data"))
+             and m not in switch]
     assert not heavy, f"ucfnet.runtime.stage pulls in {heavy}"
-    assert len(loaded) <= 12
+    assert len(loaded) <= 16

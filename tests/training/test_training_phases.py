@@ -113,7 +113,7 @@ def test_pretrain_switches_activation_and_freezes_the_trunk_for_refinement(pairs
     assert all(torch.equal(v, after[k]) for k, v in trunk_state.items())
 
 
-def test_pretrain_resumes_to_the_same_weights(pairs: list, tmp_path: Path) -> None:
+def test_pretrain_resumes_to_the_same_weights(pairs: list, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     schedule = _pretrain_schedule(3, 2, 1)
     reference = _stereo()
     pretrain(reference, stereo_dataset(pairs, CROP, augment=True, seed=0), schedule, OPTIONS)
@@ -134,8 +134,10 @@ def test_pretrain_resumes_to_the_same_weights(pairs: list, tmp_path: Path) -> No
     with pytest.raises(SimulatedCrashError):
         pretrain(_stereo(), Interrupting(pairs, CROP, True, 0), schedule, OPTIONS, checkpoint=ckpt)
     fresh = _stereo()  # built with Mish by default; the checkpoint (ReLU phase) switches it back
-    result = pretrain(fresh, stereo_dataset(pairs, CROP, augment=True, seed=0), schedule, OPTIONS, checkpoint=ckpt)
+    with caplog.at_level("INFO", logger="ucfnet.training.engine"):
+        result = pretrain(fresh, stereo_dataset(pairs, CROP, augment=True, seed=0), schedule, OPTIONS, checkpoint=ckpt)
     assert result.resumed_from == 2 and result.global_step == 6
+    assert "resumed from step 2 of 6" in caplog.text
     assert fresh.config == reference.config and _same_state(fresh, reference)
 
 

@@ -19,8 +19,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ucfnet.io.atomic import atomic_path, atomic_write_text
 from ucfnet.errors import InputFileError
+from ucfnet.io.atomic import atomic_path, atomic_write_text
+from ucfnet.io.pixel_limit import check_pixel_limit
 
 PathLike = str | os.PathLike[str]
 
@@ -220,6 +221,7 @@ def write_calib(path: PathLike, calib: Calibration) -> None:
 
 def _decode(path: Path) -> np.ndarray:
     _require_file(path, "an 8- or 16-bit image")
+    check_pixel_limit(path)
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise InputFileError(f"{path}: unreadable or corrupt image (expected an 8- or 16-bit PNG/JPEG)")

@@ -8,7 +8,8 @@ so a killed run leaves the previous version or nothing, never a half-written one
     data_root/synthetic/target/<scene>/…      synthetic-target
     data_root/synthetic/holdout/<scene>/…     synthetic-holdout (when prepare.holdout is set)
     data_root/middlebury-motorcycle/motorcycle/…
-    data_root/manifests/<name>.parquet        one manifest a dataset spec
+    data_root/manifests/source/<name>.parquet   one manifest a dataset spec pre-training reads
+    data_root/manifests/targets/<name>.parquet  one a target, evaluation or mono dataset spec
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from ucfnet.data.manifest import write_manifest
 from ucfnet.data.motorcycle import prepare_motorcycle
 from ucfnet.data.pairs import StereoPair
 from ucfnet.data.specs import builtin_dir, manifest_path, rejected_path, resolve_dataset, spec_name
+from ucfnet.errors import DatasetError
 from ucfnet.data.synthetic import SyntheticSpec, generate_from_spec
 
 log = logging.getLogger("ucfnet.data.prepare")
@@ -46,24 +48,39 @@ def held_out_split(pairs: list[StereoPair], n_test: int) -> list[StereoPair]:
             for index, pair in enumerate(pairs)]
 
 
-def manifest_specs(params: Params) -> list[str]:
-    """Every dataset spec params names, each once, in the order params names them."""
-    return list(dict.fromkeys([params.pretrain.dataset, params.area_net.dataset, *params.targets,
-                               *params.evaluate.targets, params.mono.dataset]))
+def manifest_specs(params: Params, group: str) -> list[str]:
+    """Every dataset spec of a manifest group (``source``: pretrain and area net; ``targets``: the
+    targets, evaluation and mono datasets), each once, in the order params names them."""
+    if group == "source":
+        specs = [params.pretrain.dataset, params.area_net.dataset]
+    else:
+        specs = [*params.targets, *params.evaluate.targets, params.mono.dataset]
+    specs = list(dict.fromkeys(specs))
+    names: dict[str, str] = {}
+    for spec in specs:
+        name = spec_name(spec)
+        if name in names:
+            raise DatasetError(
+                f"dataset specs {names[name]!r} and {spec!r} would share the manifest name {name!r}"
+                " (folders of the same name); rename or move one of the folders"
+            )
+        names[name] = spec
+    return specs
 
 
-def write_manifests(params: Params, data_root: Path) -> dict[str, Path]:
-    """One manifest a dataset spec of params; the mono dataset's last ``mono.test_pairs`` are held out.
+def write_manifests(params: Params, data_root: Path, group: str) -> dict[str, Path]:
+    """One manifest a dataset spec of the group; the mono dataset's last ``mono.test_pairs`` are
+    held out (in the ``targets`` group, which holds the mono dataset).
 
     Returns ``{spec: manifest path}``.
     """
     written = {}
-    for spec in manifest_specs(params):
+    for spec in manifest_specs(params, group):
         name = spec_name(spec)
-        pairs = resolve_dataset(spec, data_root, rejected_table=rejected_path(name, data_root))
-        if spec == params.mono.dataset and params.mono.test_pairs:
+        pairs = resolve_dataset(spec, data_root, rejected_table=rejected_path(name, data_root, group))
+        if group == "targets" and spec == params.mono.dataset and params.mono.test_pairs:
             # held out from monocular training, for its evaluation
             pairs = held_out_split(pairs, params.mono.test_pairs)
-        written[spec] = write_manifest(pairs, manifest_path(name, data_root))
+        written[spec] = write_manifest(pairs, manifest_path(name, data_root, group))
         log.info("%s: %d pairs → %s", spec, len(pairs), written[spec])
     return written

@@ -79,9 +79,21 @@ def parse_spec(spec: str) -> tuple[str, Path | None]:
     return kind, Path(folder).expanduser()
 
 
-def manifest_path(name: str, data_root: Path) -> Path:
-    """Where the prepare stage keeps the manifest of a dataset: ``data_root/manifests/NAME.parquet``."""
-    return Path(data_root) / "manifests" / f"{name}.parquet"
+#: The manifest groups, one DVC stage each: ``source`` (what pre-training and the area net read)
+#: and ``targets`` (adaptation targets, evaluation, mono), so new target pairs never make the
+#: source-domain stages stale.
+MANIFEST_GROUPS = ("source", "targets")
+
+
+def manifest_path(name: str, data_root: Path, group: str) -> Path:
+    """Where the manifests stages keep a dataset's manifest: ``data_root/manifests/GROUP/NAME.parquet``."""
+    return _group_dir(data_root, group) / f"{name}.parquet"
+
+
+def _group_dir(data_root: Path, group: str) -> Path:
+    if group not in MANIFEST_GROUPS:
+        raise ValueError(f"manifest group {group!r}: expected one of {MANIFEST_GROUPS}")
+    return Path(data_root) / "manifests" / group
 
 
 def builtin_dir(name: str, data_root: Path) -> Path:
@@ -89,9 +101,9 @@ def builtin_dir(name: str, data_root: Path) -> Path:
     return Path(data_root) / BUILTIN_DATASETS[name][0]
 
 
-def rejected_path(name: str, data_root: Path) -> Path:
+def rejected_path(name: str, data_root: Path, group: str) -> Path:
     """Where the rejected-files table of a scanned dataset goes, beside its manifest."""
-    return Path(data_root) / "manifests" / f"{name}.rejected.parquet"
+    return _group_dir(data_root, group) / f"{name}.rejected.parquet"
 
 
 def resolve_dataset(spec: str, data_root: Path, rejected_table: Path | None = None) -> list[StereoPair]:

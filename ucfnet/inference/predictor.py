@@ -11,6 +11,11 @@ previous store intact.
 
 from __future__ import annotations
 
+import fcntl
+import json
+import logging
+import os
+import shutil
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -30,12 +35,20 @@ from ucfnet.inference.store import (
     PathLike,
     Prediction,
     file_stem,
+    reusable_rows,
     save_prediction,
 )
-from ucfnet.io.atomic import atomic_directory
+from ucfnet.io.atomic import atomic_directory, atomic_write_text
 from ucfnet.io.checkpoints import Checkpoint, load_checkpoint
+from ucfnet.io.checksums import file_checksum
 from ucfnet.io.tables import write_rows
 from ucfnet.runtime.devices import resolve_device
+from ucfnet.runtime.precision import precision, prediction_autocast
+
+log = logging.getLogger(__name__)
+
+#: in an infer --out folder: the lock two runs take in turn, and the record of the set written last
+INFER_LOCK, INFER_RECORD = ".ucfnet-infer.lock", "infer.json"
 
 # Images must be in [0, 1]; a little slack for interpolation overshoot.
 _IMAGE_RANGE_SLACK = 1e-3
@@ -77,6 +90,7 @@ def predict_pair(
     """Predict disparity, σ and (when the checkpoint has an area net) the area-level uncertainty.
 
     ``left``/``right`` are float32 H×W×3 RGB in [0, 1]; ``names`` label them in error messages.
+    The arithmetic is the process's prediction precision (:mod:`ucfnet.runtime.precision`).
     """
     if checkpoint.stereo is None:
         raise CheckpointError(f"checkpoint {checkpoint.path}: it holds no stereo network to predict with")
@@ -90,7 +104,7 @@ def predict_pair(
     try:
         for net in networks:
             net.to(device).eval()
-        with torch.inference_mode():
+        with torch.inference_mode(), prediction_autocast(device):
             left_t, right_t = _to_tensor(left, device), _to_tensor(right, device)
             output = stereo(left_t, right_t)
             disparity, sigma = output["disparity"], output["uncertainty"]
@@ -117,15 +131,32 @@ def predict_pairs(
     pairs: Sequence[StereoPair],
     out_dir: PathLike,
     device: torch.device | str = "cpu",
+    reuse_from: PathLike | None = None,
 ) -> pd.DataFrame:
-    """Predict every pair and write the prediction store ``out_dir`` (replaced as a whole)."""
+    """Predict every pair and write the prediction store ``out_dir`` (replaced as a whole).
+
+    With ``reuse_from`` (an earlier store, often ``out_dir`` itself), a pair that store already
+    holds from the same model file (SHA-256) at the same precision is taken from it, not predicted.
+    """
     device = _as_device(device)
     stems = [file_stem(pair.pair_id) for pair in pairs]
     if len(set(stems)) != len(stems):
         raise InputFileError("pair list holds duplicate pair ids; each pair must appear once")
+    model_sha256 = file_checksum(checkpoint.path) if checkpoint.path is not None else "unsaved"
+    reusable = {} if reuse_from is None or checkpoint.path is None else \
+        reusable_rows(reuse_from, model_sha256, precision())
+    reused = [pair for pair in pairs if pair.pair_id in reusable]
+    if reusable:
+        log.info("predict: %d of %d pairs reused from %s (same model %s…, %s)", len(reused), len(pairs),
+                 reuse_from, model_sha256[:12], precision())
     rows = []
     with atomic_directory(out_dir) as tmp:
         for pair, stem in zip(tqdm(pairs, desc="predict", unit="pair", disable=None), stems):
+            if pair.pair_id in reusable:
+                row = reusable[pair.pair_id]
+                _link_or_copy(Path(reuse_from) / row["npz"], tmp / f"{stem}.npz")
+                rows.append({**row, "npz": f"{stem}.npz"})
+                continue
             left, right = read_image(pair.left), read_image(pair.right)
             start = time.perf_counter()
             prediction = predict_pair(checkpoint, left, right, device, names=(str(pair.left), str(pair.right)))
@@ -137,10 +168,18 @@ def predict_pairs(
                 "sigma_mean": float(prediction.sigma.mean()),
                 "sigma_median": float(np.median(prediction.sigma)),
                 "area_mean": None if prediction.area is None else float(prediction.area.mean()),
-                "seconds": seconds,
+                "seconds": seconds, "model_sha256": model_sha256, "precision": precision(),
             })
         table = write_rows(rows, PREDICTION_SCHEMA, tmp / PREDICTIONS_TABLE)
     return table.to_pandas()
+
+
+def _link_or_copy(source: Path, target: Path) -> None:
+    """A reused prediction: a hard link into the new store (the old one is removed after), else a copy."""
+    try:
+        os.link(source, target)
+    except OSError:
+        shutil.copy2(source, target)
 
 
 def infer_to_directory(
@@ -151,9 +190,11 @@ def infer_to_directory(
     device: torch.device | str = "auto",
 ) -> dict[str, Path]:
     """`ucfnet infer`: write disparity.pfm, uncertainty_pixel.pfm, uncertainty_area.pfm (with an
-    area net) and disparity.png into ``out_dir`` at input resolution; returns the written paths.
+    area net), disparity.png and the record infer.json into ``out_dir`` at input resolution;
+    returns the written paths.
 
-    Each file is replaced atomically; other files already in ``out_dir`` are left alone.
+    Each file is replaced atomically, and the set is written under a lock on ``out_dir``, so two
+    runs into one folder leave one run's whole set; other files in ``out_dir`` are left alone.
     """
     device = _as_device(device)
     left_path, right_path, out_dir = Path(left_path), Path(right_path), Path(out_dir)
@@ -166,15 +207,25 @@ def infer_to_directory(
         "uncertainty_pixel": out_dir / "uncertainty_pixel.pfm",
         "disparity_png": out_dir / "disparity.png",
     }
-    write_pfm(written["disparity"], prediction.disparity)
-    write_pfm(written["uncertainty_pixel"], prediction.sigma)
     area_path = out_dir / "uncertainty_area.pfm"
     if prediction.area is not None:
         written["uncertainty_area"] = area_path
-        write_pfm(area_path, prediction.area)
-    elif area_path.exists():
-        # A map left by an earlier checkpoint would pass for this one's.
-        area_path.unlink()
-    write_png(written["disparity_png"], colorize_disparity(prediction.disparity))
+    # One infer at a time per folder, so two runs into one --out never leave a mixed set; the
+    # record names what the set was made from and is written last.
+    with open(out_dir / INFER_LOCK, "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        write_pfm(written["disparity"], prediction.disparity)
+        write_pfm(written["uncertainty_pixel"], prediction.sigma)
+        if prediction.area is not None:
+            write_pfm(area_path, prediction.area)
+        elif area_path.exists():
+            # A map left by an earlier checkpoint would pass for this one's.
+            area_path.unlink()
+        write_png(written["disparity_png"], colorize_disparity(prediction.disparity))
+        written["record"] = out_dir / INFER_RECORD
+        atomic_write_text(written["record"], json.dumps({
+            "left": str(left_path), "right": str(right_path), "checkpoint": str(checkpoint_path),
+            "model_sha256": file_checksum(checkpoint_path), "precision": precision(),
+            "files": sorted(path.name for key, path in written.items() if key != "record"),
+        }, indent=2) + "\n")
     return written
-

@@ -5,10 +5,14 @@
 
 Written as a whole by :func:`ucfnet.inference.predictor.predict_pairs` through
 :func:`ucfnet.io.atomic.atomic_directory`, so a killed run leaves the previous store intact.
+Each row carries the checksum of the model that made it and the precision: a later run with the
+same model and precision reuses the rows of the pairs it already has (:func:`reusable_rows`) and
+predicts only the new ones; a changed model re-predicts everything.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 from dataclasses import dataclass
@@ -18,10 +22,12 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from ucfnet.errors import InputFileError
+from ucfnet.errors import InputFileError, UCFNetError
 from ucfnet.io.tables import read_table
 
 PathLike = str | os.PathLike[str]
+
+log = logging.getLogger(__name__)
 
 PREDICTIONS_TABLE = "predictions.parquet"
 
@@ -34,6 +40,9 @@ PREDICTION_SCHEMA = pa.schema([
     pa.field("sigma_median", pa.float32(), nullable=False),
     pa.field("area_mean", pa.float32(), nullable=True),  # null without an area net
     pa.field("seconds", pa.float64(), nullable=False),
+    # the key a later run reuses this row by, with the pair id (a content hash of its images)
+    pa.field("model_sha256", pa.string(), nullable=False),
+    pa.field("precision", pa.string(), nullable=False),
 ])
 
 # Pair ids become file names; content hashes always match this.
@@ -92,3 +101,22 @@ def read_prediction(path: PathLike) -> Prediction:
 def read_prediction_table(predictions_dir: PathLike) -> pd.DataFrame:
     """Read and validate ``predictions.parquet`` of a prediction store."""
     return read_table(Path(predictions_dir) / PREDICTIONS_TABLE, PREDICTION_SCHEMA, "prediction store").to_pandas()
+
+
+def reusable_rows(store_dir: PathLike, model_sha256: str, precision: str) -> dict[str, dict]:
+    """``{pair_id: row}`` of an existing store's predictions made by the same model at the same
+    precision whose ``.npz`` is still there; empty when there is no readable store."""
+    store_dir = Path(store_dir)
+    if not (store_dir / PREDICTIONS_TABLE).is_file():
+        return {}
+    try:
+        table = read_prediction_table(store_dir)
+    except UCFNetError as error:
+        log.warning("%s: earlier predictions not reused (%s)", store_dir, error)
+        return {}
+    rows = {}
+    for row in table.to_dict("records"):
+        if row["model_sha256"] == model_sha256 and row["precision"] == precision \
+                and (store_dir / row["npz"]).is_file():
+            rows[row["pair_id"]] = row
+    return rows

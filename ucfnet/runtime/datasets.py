@@ -1,4 +1,4 @@
-"""The pairs a stage works on, read through the manifests the ``manifests`` stage wrote."""
+"""The pairs a stage works on, read through the manifests the two manifests stages wrote."""
 
 from __future__ import annotations
 
@@ -12,11 +12,13 @@ from ucfnet.errors import DatasetError
 from ucfnet.runtime.paths import DATA_ROOT
 
 
-def dataset_pairs(spec: str, data_root: Path = DATA_ROOT) -> list[StereoPair]:
-    """The pairs of a dataset spec, read through the manifest the ``manifests`` stage wrote."""
-    path = manifest_path(spec_name(spec), data_root)
+def dataset_pairs(spec: str, group: str = "targets", data_root: Path = DATA_ROOT) -> list[StereoPair]:
+    """The pairs of a dataset spec, read through the manifest its group's stage wrote
+    (``source_manifests`` or ``target_manifests``)."""
+    path = manifest_path(spec_name(spec), data_root, group)
     if not path.is_file():
-        raise DatasetError(f"dataset {spec!r} has no manifest at {path}; run `dvc repro manifests` first")
+        stage = "source_manifests" if group == "source" else "target_manifests"
+        raise DatasetError(f"dataset {spec!r} has no manifest at {path}; run `dvc repro {stage}` first")
     return read_manifest(path)
 
 
@@ -24,6 +26,6 @@ def target_pairs(params: Params, data_root: Path = DATA_ROOT) -> list[StereoPair
     """Every adaptation target pair (``targets`` in params), each pair once."""
     pairs: dict[str, StereoPair] = {}
     for spec in params.targets:
-        for pair in dataset_pairs(spec, data_root):
+        for pair in dataset_pairs(spec, "targets", data_root):
             pairs.setdefault(pair.pair_id, pair)
     return list(pairs.values())

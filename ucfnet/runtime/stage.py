@@ -17,10 +17,12 @@ import torch
 
 from ucfnet.config import Params, load_params
 from ucfnet.errors import UCFNetError
+from ucfnet.io.pixel_limit import set_max_pixels
 from ucfnet.models.ops.switch import kernels, set_kernels
 from ucfnet.runtime.allocator import keep_freed_memory
 from ucfnet.runtime.devices import resolve_device
 from ucfnet.runtime.paths import DATA_ROOT
+from ucfnet.runtime.precision import precision
 from ucfnet.runtime.seeding import seed_everything
 
 log = logging.getLogger("ucfnet")
@@ -37,12 +39,13 @@ class StageContext:
 
 
 def start_stage(name: str, params_path: str | Path = "params.yaml", trains: bool = False) -> StageContext:
-    """Validate params.yaml (before any work), then set the kernels, threads, seeds, the device and,
-    for a stage that ``trains`` on the CPU, the allocator (measured to help there only:
-    ``runtime/allocator.py``)."""
+    """Validate params.yaml (before any work), then set the kernels, the pixel limit, threads, seeds,
+    the device and, for a stage that ``trains`` on the CPU, the allocator (measured to help there
+    only: ``runtime/allocator.py``). The stages that predict set their precision themselves."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     params = load_params(params_path)
     set_kernels(params.model.kernels)
+    set_max_pixels(params.common.max_pixels)
     if params.common.num_threads:
         torch.set_num_threads(params.common.num_threads)
     seed_everything(params.common.seed)
@@ -50,7 +53,8 @@ def start_stage(name: str, params_path: str | Path = "params.yaml", trains: bool
     if trains and device.type == "cpu":
         kept = keep_freed_memory()
         log.info("allocator: %s", "freed memory kept for reuse (CPU training)" if kept else "left as it is")
-    log.info("stage %s on %s (%d threads, %s kernels)", name, device, torch.get_num_threads(), kernels())
+    log.info("stage %s on %s (%d threads, %s kernels, %s prediction)", name, device, torch.get_num_threads(),
+             kernels(), precision())
     return StageContext(name=name, params=params, device=device)
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import logging
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +41,8 @@ from ucfnet.training import distributed
 from ucfnet.training.distributed import DistributedContext
 from ucfnet.training.live import TrainingLog
 from ucfnet.training.schedules import LoopOptions, lr_at
+
+log = logging.getLogger(__name__)
 
 #: A phase's loss: (the network to call — DDP-wrapped under torchrun —, the batch on the device)
 #: -> (scalar loss to minimise, named detached parts to log).
@@ -260,6 +263,8 @@ def train(
     state = ckpt.load()
     start = int(state["global_step"]) if state else 0
     result = TrainResult(global_step=start, resumed_from=start, checkpoint=ckpt.path)
+    if start:
+        log.info("%s: resumed from step %d of %d (%s)", description, start, total, ckpt.path)
     if start >= total:
         _release(networks.values())
         return result

@@ -1,0 +1,56 @@
+"""`pretrain.init_checkpoint`: pre-training starts from a given ucfnet checkpoint (e.g. an imported CFNet)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from stages.pretrain import initial_model
+from ucfnet.config import parse_params
+from ucfnet.errors import CheckpointError, ConfigError
+from ucfnet.io.checkpoints import save_checkpoint
+from ucfnet.models.stereo.network import UCFNet
+
+TINY = Path(__file__).resolve().parents[1] / "fixtures" / "params_tiny.yaml"
+
+
+def _params(**pretrain: object):
+    data = yaml.safe_load(TINY.read_text())
+    data["pretrain"].update(pretrain)
+    return parse_params(data)
+
+
+def _network(params, **changes: object) -> UCFNet:
+    model = params.model
+    config = {"max_disp": model.max_disp, "width": model.width, "cascade_planes": model.cascade_planes,
+              "refinement": model.refinement, **changes}
+    return UCFNet(activation="mish", **config)
+
+
+def test_pretraining_starts_from_the_checkpoints_weights(tmp_path: Path) -> None:
+    params = _params()
+    saved = _network(params)
+    path = save_checkpoint(tmp_path / "init.pt", stereo=saved)
+    model = initial_model(_params(init_checkpoint=str(path)))
+    for name, value in saved.state_dict().items():
+        assert torch.equal(model.state_dict()[name], value), name
+    fresh = initial_model(params)
+    assert not all(torch.equal(fresh.state_dict()[n], v) for n, v in saved.state_dict().items())
+
+
+def test_a_checkpoint_of_another_architecture_names_each_difference(tmp_path: Path) -> None:
+    params = _params()
+    path = save_checkpoint(tmp_path / "wide.pt", stereo=_network(params, width=params.model.width * 2,
+                                                                 max_disp=params.model.max_disp * 2))
+    with pytest.raises(CheckpointError, match=r"wide\.pt.*width .*\(model\.width .*max_disp|wide\.pt.*max_disp"):
+        initial_model(_params(init_checkpoint=str(path)))
+
+
+def test_no_training_is_allowed_only_with_an_init_checkpoint() -> None:
+    none = {"relu_epochs": 0, "mish_epochs": 0, "refine_epochs": 0}
+    with pytest.raises(ConfigError, match="init_checkpoint"):
+        _params(**none)
+    assert _params(init_checkpoint="runs/cfnet.pt", **none).pretrain.init_checkpoint == "runs/cfnet.pt"
