@@ -22,9 +22,9 @@ WANT="$(cat pyproject.toml "$CONSTRAINT" 2>/dev/null | sha256sum | cut -d' ' -f1
 if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$WANT" ]; then
   python -m pip install --quiet --upgrade pip
   if [ "$CONSTRAINT" = "none" ]; then
-    python -m pip install --quiet -e ".[dev]"
+    python -m pip install --quiet -e ".[dev,export]"
   else
-    python -m pip install --quiet -c "$CONSTRAINT" -e ".[dev]"
+    python -m pip install --quiet -c "$CONSTRAINT" -e ".[dev,export]"
   fi
   echo "$WANT" > "$STAMP"
 fi

@@ -1,4 +1,4 @@
-"""The ``ucfnet`` console script: ``infer``, ``evaluate``, ``seeds`` and ``import-cfnet``."""
+"""The ``ucfnet`` console script: ``infer``, ``evaluate``, ``seeds``, ``import-cfnet`` and ``export``."""
 
 from __future__ import annotations
 
@@ -80,6 +80,31 @@ def _import_cfnet(args: argparse.Namespace) -> None:
     print(format_summary(result, args.out))
 
 
+def _export(args: argparse.Namespace) -> None:
+    from ucfnet.data.formats import read_image
+    from ucfnet.interop.onnx_export import export_onnx, onnx_session, run_onnx
+
+    if args.out.exists() and args.out.is_dir():
+        raise InputFileError(f"{args.out}: is a directory (expected the .onnx file to write)")
+    result = export_onnx(args.checkpoint, args.out, args.height, args.width, with_area=args.area)
+    print(f"{result.path}: ONNX opset {result.opset}, {result.size_bytes / 2**20:.1f} MiB, inputs left, right"
+          f" (1x3x{result.height}x{result.width} float32 RGB in [0, 1]), outputs {', '.join(result.outputs)}")
+    check_left, check_right = args.check
+    if check_left is not None:
+        import numpy as np
+        import torch
+
+        from ucfnet.inference.predictor import predict_pair
+        from ucfnet.io.checkpoints import load_checkpoint
+
+        left, right = read_image(check_left), read_image(check_right)
+        onnx_out = run_onnx(onnx_session(result.path), left, right)
+        with torch.inference_mode():
+            reference = predict_pair(load_checkpoint(args.checkpoint), left, right, "cpu")
+        delta = float(np.abs(onnx_out["disparity"] - reference.disparity).max())
+        print(f"onnxruntime vs PyTorch on {check_left.name}: max |Δ disparity| {delta:.2e} px")
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -142,6 +167,16 @@ def build_parser() -> argparse.ArgumentParser:
     cfnet.add_argument("--activation", choices=("mish", "relu"), default="mish",
                        help="mish for CFNet's main model, relu for its models/relu variant (default: mish)")
     cfnet.set_defaults(run=_import_cfnet)
+    export = sub.add_parser("export", help="the checkpoint's network as an ONNX graph (disparity, σ, U_area)")
+    export.add_argument("--checkpoint", required=True, type=Path, help="a ucfnet checkpoint (.pt)")
+    export.add_argument("--format", choices=("onnx",), default="onnx", help="the graph format (onnx)")
+    export.add_argument("--height", required=True, type=_positive_int, help="input height the graph is fixed to")
+    export.add_argument("--width", required=True, type=_positive_int, help="input width the graph is fixed to")
+    export.add_argument("--area", action="store_true", help="also output the area-level uncertainty")
+    export.add_argument("--check", nargs=2, type=Path, default=(None, None), metavar=("LEFT", "RIGHT"),
+                        help="compare onnxruntime with PyTorch on this pair (of the graph's size)")
+    export.add_argument("out", type=Path, help="the .onnx file to write")
+    export.set_defaults(run=_export)
     return parser
 
 

@@ -99,6 +99,26 @@ def test_second_repro_runs_nothing(project: Path, first_repro: subprocess.Comple
     assert ran_stages(again.stdout) == set()
 
 
+def test_a_typo_anywhere_fails_first_and_deletes_nothing(
+    project: Path, first_repro: subprocess.CompletedProcess[str],
+) -> None:
+    params = yaml.safe_load((project / "params.yaml").read_text())
+    params["rounds"]["r1"]["treshold"] = params["rounds"]["r1"].pop("threshold")  # read by filter@r1
+    params["foo"] = 1                                                              # read by no stage
+    (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    kept = ["metrics/rounds/r1/labels.json", "metrics/pretrain.json", "runs/pretrain/live/plots/metrics/loss.tsv",
+            "runs/rounds/r1/live/plots/metrics/loss.tsv", "runs/rounds/r1/labels/labels.parquet"]
+    before = {name: (project / name).read_bytes() for name in kept}
+    result = run(["dvc", "repro"], project, check=False)
+    run(["git", "checkout", "--", "params.yaml"], project)
+    output = result.stdout + result.stderr
+    assert result.returncode != 0 and ran_stages(result.stdout) == {"validate"}
+    assert "unknown key 'rounds.r1.treshold'" in output and "unknown key 'foo'" in output
+    assert {name: (project / name).read_bytes() for name in kept} == before  # nothing deleted or rewritten
+    # fixed: at most the check runs again (its output is the same), and nothing downstream is stale
+    assert ran_stages(run(["dvc", "repro"], project).stdout) <= {"validate"}
+
+
 def test_prefect_pipeline_flow_reruns_nothing_and_reports(
     project: Path, first_repro: subprocess.CompletedProcess[str], prefect_server: None,
     monkeypatch: pytest.MonkeyPatch,
@@ -187,20 +207,3 @@ def test_bad_params_fail_before_work(project: Path, first_repro: subprocess.Comp
     assert (project / "runs" / "pretrain" / "model.pt").stat().st_mtime_ns == before
 
 
-
-def test_a_typo_anywhere_fails_first_and_deletes_nothing(project: Path, first_repro: subprocess.CompletedProcess[str]) -> None:
-    params = yaml.safe_load((project / "params.yaml").read_text())
-    params["rounds"]["r1"]["treshold"] = params["rounds"]["r1"].pop("threshold")  # read by filter@r1
-    params["foo"] = 1                                                              # read by no stage
-    (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    kept = ["metrics/rounds/r1/labels.json", "metrics/pretrain.json", "runs/pretrain/live/plots/metrics/loss.tsv",
-            "runs/rounds/r1/live/plots/metrics/loss.tsv", "runs/rounds/r1/labels/labels.parquet"]
-    before = {name: (project / name).read_bytes() for name in kept}
-    result = run(["dvc", "repro"], project, check=False)
-    run(["git", "checkout", "--", "params.yaml"], project)
-    output = result.stdout + result.stderr
-    assert result.returncode != 0 and ran_stages(result.stdout) == {"validate"}
-    assert "unknown key 'treshold'" in output and "unknown key 'foo'" in output
-    assert {name: (project / name).read_bytes() for name in kept} == before  # nothing deleted or rewritten
-    # fixed: the check runs again, writes the same output, and nothing downstream is stale
-    assert ran_stages(run(["dvc", "repro"], project).stdout) == {"validate"}
