@@ -26,6 +26,7 @@ from flows.dvc_stages import run_dvc, stale_stages
 from flows.pipeline import pipeline_flow
 from ucfnet import ingest
 from ucfnet.evaluation.report import Table, markdown_table
+from ucfnet.io.pixel_limit import DEFAULT_MAX_PIXELS, set_max_pixels
 
 SUMMARY_KEY = "ucfnet-ingest"
 
@@ -98,6 +99,7 @@ def ingest_flow(
     stage_retries: int = 1,
     track: bool = True,
     push: bool = False,
+    max_pixels: int | None = None,
 ) -> dict[str, Any]:
     """Ingest the inbox under ``root`` (paths relative to it) and, if anything new was accepted
     and ``run_pipeline`` is set, reproduce the pipeline (``pipeline_targets``: only those stages;
@@ -109,8 +111,12 @@ def ingest_flow(
     (``accepted``, ``recovered``, ``quarantined``, ``waiting``), the accepted ids, ``dvc``
     (:func:`track_ingested`'s result), ``resumed`` (the stale stages a run with nothing new
     resumed) and ``busy`` (another ingest held the lock, so this run did nothing).
+
+    A pair over the pixel limit (``max_pixels``; default: ``common.max_pixels`` of the project's
+    params.yaml) is quarantined with that reason, judged from its header before it is decoded.
     """
     logger = get_run_logger()
+    set_max_pixels(max_pixels or project_max_pixels(Path(root)))
     paths = ingest.IngestPaths.under(root, inbox=inbox, target=target, quarantine=quarantine)
     try:
         report = ingest.ingest_inbox(paths, min_age_seconds=min_age_seconds,
@@ -148,6 +154,14 @@ def ingest_flow(
     return summary
 
 
+def project_max_pixels(root: Path) -> int:
+    """``common.max_pixels`` of ``root/params.yaml`` (validated), or the default without a params file."""
+    from ucfnet.config import load_params
+
+    path = root / "params.yaml"
+    return load_params(path).common.max_pixels if path.is_file() else DEFAULT_MAX_PIXELS
+
+
 def main(argv: list[str] | None = None) -> None:
     """Command line: run the ingest flow once."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -158,10 +172,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--no-pipeline", action="store_true", help="do not start the pipeline afterwards")
     parser.add_argument("--no-track", action="store_true", help="do not `dvc add` the ingested pairs")
     parser.add_argument("--push", action="store_true", help="`dvc push` the ingested pairs after adding them")
+    parser.add_argument("--max-pixels", type=int, default=None,
+                        help="quarantine a pair above this many pixels (default: common.max_pixels of params.yaml)")
     args = parser.parse_args(argv)
     with api_session():
         ingest_flow(root=args.root, inbox=args.inbox, target=args.target, quarantine=args.quarantine,
-                    run_pipeline=not args.no_pipeline, track=not args.no_track, push=args.push)
+                    run_pipeline=not args.no_pipeline, track=not args.no_track, push=args.push,
+                    max_pixels=args.max_pixels)
 
 
 if __name__ == "__main__":

@@ -214,3 +214,22 @@ def test_a_second_concurrent_ingest_is_refused(paths: IngestPaths) -> None:
     with ingest.exclusive(paths), pytest.raises(ingest.IngestBusyError, match="running"):
         ingest_inbox(paths, min_age_seconds=0)
     assert len(ingest_inbox(paths, min_age_seconds=0).accepted) == 1  # the lock is released
+
+
+def test_a_pair_over_the_pixel_limit_is_quarantined_with_the_reason(paths: IngestPaths) -> None:
+    from ucfnet.io.pixel_limit import DEFAULT_MAX_PIXELS, set_max_pixels
+
+    _good_inbox(paths, 1)  # 6x8 pixels
+    big = paths.inbox / "left" / "big.png"
+    _old(_write(big, cv2.imencode(".png", np.zeros((8000, 8000), np.uint8))[1].tobytes()))  # 64 MP, tiny file
+    _old(_write(paths.inbox / "right" / "big.png", big.read_bytes()))
+    assert big.stat().st_size < 200_000
+    set_max_pixels(DEFAULT_MAX_PIXELS)
+    try:
+        report = ingest_inbox(paths, min_age_seconds=0)
+    finally:
+        set_max_pixels(DEFAULT_MAX_PIXELS)
+    assert len(report.accepted) == 1
+    reasons = {q.inbox_file: q.reason for q in report.quarantined}
+    assert sorted(reasons) == ["left/big.png", "right/big.png"]
+    assert reasons and all("64.0 MP exceeds the pixel limit of 16.0 MP" in reason for reason in reasons.values())
