@@ -9,13 +9,23 @@ first imports. Run from the
 repository root::
 
     python benchmarks/predict_throughput.py            # sizes 8 and 24, workers 1 and 2
+    python benchmarks/predict_throughput.py --cluster cli --sizes 24
+
+``--cluster cli`` runs each measurement on a cluster started the way a user with more machines
+starts one, from the command line (here both on this machine)::
+
+    dask scheduler --scheduler-file cluster.json --no-dashboard
+    dask worker --scheduler-file cluster.json --nworkers 2 --nthreads 1 --no-dashboard
+    python -m flows.predict_shards --checkpoint ... --dataset ... --dask-address tcp://HOST:8786
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import resource
+import subprocess
 import sys
 import tempfile
 import time
@@ -54,15 +64,49 @@ def _write_pairs(folder: Path, n: int, height: int, width: int) -> None:
             write_image(folder / side / f"img{k:04d}.png", rng.random((height, width, 3), dtype=np.float32))
 
 
-def measure(workdir: Path, n_pairs: int, n_workers: int, shard_size: int) -> tuple[float, float]:
+@contextlib.contextmanager
+def local_cluster(n_workers: int, workdir: Path):
+    with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        yield cluster.scheduler_address
+
+
+@contextlib.contextmanager
+def cli_cluster(n_workers: int, workdir: Path):
+    """``dask scheduler`` and ``dask worker`` processes, as a user starts them; stopped afterwards."""
+    dask = Path(sys.executable).with_name("dask")
+    info = workdir / f"scheduler-{n_workers}.json"
+    info.unlink(missing_ok=True)
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    scheduler = subprocess.Popen([str(dask), "scheduler", "--scheduler-file", str(info), "--no-dashboard",
+                                  "--port", "0"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers = None
+    try:
+        deadline = time.monotonic() + 60
+        while not info.is_file() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        workers = subprocess.Popen([str(dask), "worker", "--scheduler-file", str(info), "--nworkers", str(n_workers),
+                                    "--nthreads", "1", "--no-dashboard"], env=env,
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        with Client(scheduler_file=str(info)) as client:
+            client.wait_for_workers(n_workers, timeout=120)
+            yield client.scheduler.address
+    finally:
+        for process in (workers, scheduler):
+            if process is not None:
+                process.terminate()
+                process.wait(timeout=60)
+
+
+def measure(workdir: Path, n_pairs: int, n_workers: int, shard_size: int, cluster: str = "local"
+            ) -> tuple[float, float]:
     """(pairs per second, largest worker peak RSS in MiB) for one flow run on a fresh cluster."""
-    with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+    start_cluster = cli_cluster if cluster == "cli" else local_cluster
+    with start_cluster(n_workers, workdir) as address, Client(address) as client:
         client.run(_warm_up)
         start = time.perf_counter()
         result = predict_shards_flow(
-            checkpoint="model.pt", dataset=f"pairs:pairs{n_pairs}", out_dir=f"out/{n_pairs}-{n_workers}",
-            root=str(workdir), shard_size=shard_size, dask_address=cluster.scheduler_address, device="cpu",
+            checkpoint="model.pt", dataset=f"pairs:pairs{n_pairs}", out_dir=f"out/{n_pairs}-{n_workers}-{cluster}",
+            root=str(workdir), shard_size=shard_size, dask_address=address, device="cpu",
         )
         seconds = time.perf_counter() - start
         if result["pairs"] != n_pairs:
@@ -80,6 +124,8 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=128)
     parser.add_argument("--model-width", type=float, default=0.125, help="UCFNet channel multiplier")
     parser.add_argument("--max-disp", type=int, default=32)
+    parser.add_argument("--cluster", choices=("local", "cli", "both"), default="local",
+                        help="LocalCluster, or `dask scheduler` / `dask worker` processes (default: local)")
     args = parser.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     with tempfile.TemporaryDirectory(prefix="ucfnet-bench-") as tmp, prefect_test_harness(server_startup_timeout=120):
@@ -89,11 +135,13 @@ def main() -> None:
         save_checkpoint(workdir / "model.pt", stereo=UCFNet(max_disp=args.max_disp, width=args.model_width))
         print(f"UCFNet(width={args.model_width}, max_disp={args.max_disp}), {args.height}x{args.width} pairs,"
               f" shard size {args.shard_size}, CPU, {os.cpu_count()} cores visible")
-        print(f"{'pairs':>6} {'workers':>8} {'pairs/s':>9} {'worker peak RSS (MiB)':>22}")
+        print(f"{'cluster':>8} {'pairs':>6} {'workers':>8} {'pairs/s':>9} {'worker peak RSS (MiB)':>22}")
+        clusters = ("local", "cli") if args.cluster == "both" else (args.cluster,)
         for n in args.sizes:
-            for workers in args.workers:
-                rate, peak = measure(workdir, n, workers, args.shard_size)
-                print(f"{n:>6} {workers:>8} {rate:>9.2f} {peak:>22.0f}", flush=True)
+            for cluster in clusters:
+                for workers in args.workers:
+                    rate, peak = measure(workdir, n, workers, args.shard_size, cluster)
+                    print(f"{cluster:>8} {n:>6} {workers:>8} {rate:>9.2f} {peak:>22.0f}", flush=True)
 
 
 if __name__ == "__main__":
