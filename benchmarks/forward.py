@@ -2,6 +2,7 @@
 
     python benchmarks/forward.py [--height 256] [--width 512] [--max-disp 256] [--net-width 1.0]
                                  [--runs 3] [--threads 2] [--profile]
+                                 [--precision fp32|bf16] [--kernels fast|reference]
 
 ``--height``/``--width`` are the image size; ``--net-width`` is the network's channel multiplier.
 
@@ -33,7 +34,9 @@ from torch import nn
 from torch.utils.flop_counter import FlopCounterMode, register_flop_formula
 from tqdm import tqdm
 
+from ucfnet.models.ops.switch import use_kernels
 from ucfnet.models.stereo.network import UCFNet
+from ucfnet.runtime.precision import PRECISIONS, prediction_autocast, set_precision
 
 
 def _peak_rss_mib() -> float:
@@ -152,7 +155,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--profile", action="store_true", help="print torch.profiler's operator table")
     parser.add_argument("--peak-gflops", type=float, default=None, help="this CPU's fp32 peak, if known better")
+    parser.add_argument("--precision", choices=PRECISIONS, default="fp32", help="as ucfnet infer --precision")
+    parser.add_argument("--kernels", choices=("fast", "reference"), default="fast", help="the model.kernels build")
     args = parser.parse_args(argv)
+    set_precision(args.precision)
+    with use_kernels(args.kernels):
+        _run(args)
+
+
+def _run(args: argparse.Namespace) -> None:
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -165,7 +176,7 @@ def main(argv: list[str] | None = None) -> None:
     calibrate_batch_norm(model, left, right)
 
     times, cpu_times = [], []
-    with torch.inference_mode():
+    with torch.inference_mode(), prediction_autocast(torch.device("cpu")):
         model(left, right)  # warm-up: allocator and oneDNN kernel selection
         for _ in tqdm(range(args.runs), desc="forward", disable=None):
             start, cpu_start = time.perf_counter(), time.process_time()
@@ -185,7 +196,7 @@ def main(argv: list[str] | None = None) -> None:
     achieved = flops / statistics.median(times) / 1e9
 
     print(f"input            1x3x{args.height}x{args.width}, max_disp={args.max_disp}, net width={args.net_width}")
-    print(f"threads          {torch.get_num_threads()}")
+    print(f"threads          {torch.get_num_threads()}, {args.precision}, {args.kernels} kernels")
     print(f"forward median   {statistics.median(times):.3f} s  (runs: {', '.join(f'{t:.3f}' for t in times)})")
     print(f"forward fastest  {min(times):.3f} s  (the least disturbed run on a shared machine)")
     # CPU seconds (all threads) are less sensitive than wall time to other processes on the machine.
@@ -194,8 +205,9 @@ def main(argv: list[str] | None = None) -> None:
     print(f"peak RSS         {_peak_rss_mib():.0f} MiB (model built, before any forward: {rss_before:.0f} MiB)")
     print(f"FLOPs            {flops / 1e9:.1f} GFLOP per forward; largest: "
           + ", ".join(f"{op} {n / 1e9:.1f}" for op, n in top_flops.items()))
-    print(f"achieved         {achieved:.1f} GFLOP/s = {100 * achieved / peak['fp32']:.0f} % of the fp32 peak"
-          f" {peak['fp32']:.0f} GFLOP/s (bf16 peak {peak['bf16']:.0f}; {how})")
+    print(f"achieved         {achieved:.1f} GFLOP/s = {100 * achieved / peak[args.precision]:.0f} % of the"
+          f" {args.precision} peak {peak[args.precision]:.0f} GFLOP/s (fp32 {peak['fp32']:.0f}, bf16"
+          f" {peak['bf16']:.0f}; {how})")
     print(f"parameters       {trunk + refinement:,} total, {trunk:,} without refinement, {refinement:,} refinement")
 
 
