@@ -126,7 +126,7 @@ evaluate:
 # OpenCV SGBM with a left-right check: the classical baseline of the evaluation, and the proxy the
 # sgbm / sgbm_area filters label with (not the paper's method).
 inference:             # the predict and evaluate stages (ucfnet infer/evaluate: --precision)
-  precision: fp32       # fp32 | bf16 (autocast; docs/performance.md)
+  precision: fp32       # fp32 | bf16 (autocast; docs/inference.md)
 
 sgbm:
   num_disparities: 192
