@@ -38,13 +38,15 @@ def _peak_rss_mb() -> float:
 
 
 def measure(max_disp: int, width: float, height: int, width_px: int, batch: int, repeats: int, warmup: int,
-            device_spec: str, amp: bool) -> dict[str, float]:
+            device_spec: str, amp: bool, kernels: str = "fast") -> dict[str, float]:
     """Run ``warmup + repeats`` steps in this process and return the timings and the RSS peak."""
     from ucfnet.config import PretrainParams
+    from ucfnet.models.ops.switch import set_kernels
     from ucfnet.models.stereo.network import UCFNet
     from ucfnet.runtime.devices import resolve_device
     from ucfnet.training.stereo import stage_loss
 
+    set_kernels(kernels)
     device = resolve_device(device_spec)
     torch.manual_seed(0)
     model = UCFNet(max_disp=max_disp, width=width).to(device).train()
@@ -72,7 +74,7 @@ def measure(max_disp: int, width: float, height: int, width_px: int, batch: int,
             cpu_times.append(time.process_time() - start_cpu)
     result = {
         "max_disp": max_disp, "width": width, "height": height, "width_px": width_px, "batch": batch,
-        "threads": torch.get_num_threads(), "device": str(device), "amp": use_amp,
+        "threads": torch.get_num_threads(), "device": str(device), "amp": use_amp, "kernels": kernels,
         "median_s": statistics.median(times), "min_s": min(times), "max_s": max(times), "steps": len(times),
         # CPU seconds of all threads: less sensitive than wall time to other jobs on a shared machine
         "median_cpu_s": statistics.median(cpu_times),
@@ -92,6 +94,7 @@ def _child(args: argparse.Namespace, which: str) -> dict[str, float]:
         "--height", str(getattr(args, f"{prefix}height")), "--width-px", str(getattr(args, f"{prefix}width_px")),
         "--batch", str(getattr(args, f"{prefix}batch")), "--repeats", str(args.repeats), "--warmup", str(args.warmup),
         "--threads", str(args.threads), "--device", args.device,
+        "--kernels", args.kernels,
     ] + (["--amp"] if args.amp else []) + (["--return-freed-memory"] if args.return_freed_memory else [])
     out = subprocess.run(command, check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
@@ -116,6 +119,7 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--amp", action="store_true", help="bf16 autocast (CUDA only)")
     parser.add_argument("--only", choices=("paper", "small"), help="run one setting")
+    parser.add_argument("--kernels", choices=("fast", "reference"), default="fast", help="the model.kernels build")
     parser.add_argument("--return-freed-memory", action="store_true",
                         help="leave glibc malloc as it is (no ucfnet.runtime.allocator settings)")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
@@ -125,7 +129,7 @@ def main() -> None:
             keep_freed_memory()
         torch.set_num_threads(args.threads)
         print(json.dumps(measure(args.max_disp, args.width, args.height, args.width_px, args.batch,
-                                 args.repeats, args.warmup, args.device, args.amp)))
+                                 args.repeats, args.warmup, args.device, args.amp, args.kernels)))
         return
     for which in ("paper", "small"):
         if args.only in (None, which):
@@ -133,7 +137,7 @@ def main() -> None:
             extra = f", peak CUDA {r['peak_cuda_mb']:.0f} MB" if "peak_cuda_mb" in r else ""
             print(f"{which:5s} {r['height']}x{r['width_px']} batch {r['batch']} max_disp {r['max_disp']} "
                   f"width {r['width']} ({r['parameters'] / 1e6:.2f} M params), {r['threads']} threads, "
-                  f"{r['device']}{' bf16' if r['amp'] else ''}: median {r['median_s']:.3f} s/step "
+                  f"{r['device']}{' bf16' if r['amp'] else ''}, {r['kernels']} kernels: median {r['median_s']:.3f} s/step "
                   f"(min {r['min_s']:.3f}, max {r['max_s']:.3f}, {r['steps']} steps; median CPU time "
                   f"{r['median_cpu_s']:.3f} s), "
                   f"peak RSS {r['peak_rss_mb']:.0f} MB{extra}")
