@@ -137,7 +137,8 @@ def main() -> None:
             extra = f", peak CUDA {r['peak_cuda_mb']:.0f} MB" if "peak_cuda_mb" in r else ""
             print(f"{which:5s} {r['height']}x{r['width_px']} batch {r['batch']} max_disp {r['max_disp']} "
                   f"width {r['width']} ({r['parameters'] / 1e6:.2f} M params), {r['threads']} threads, "
-                  f"{r['device']}{' bf16' if r['amp'] else ''}, {r['kernels']} kernels: median {r['median_s']:.3f} s/step "
+                  f"{r['device']}{' bf16' if r['amp'] else ''}, {r['kernels']} kernels: "
+                  f"median {r['median_s']:.3f} s/step "
                   f"(min {r['min_s']:.3f}, max {r['max_s']:.3f}, {r['steps']} steps; median CPU time "
                   f"{r['median_cpu_s']:.3f} s), "
                   f"peak RSS {r['peak_rss_mb']:.0f} MB{extra}")
