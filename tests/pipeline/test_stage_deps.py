@@ -69,3 +69,18 @@ def test_runtime_imports_no_network_loss_or_dataset() -> None:
              and m not in switch]
     assert not heavy, f"ucfnet.runtime.stage pulls in {heavy}"
     assert len(loaded) <= 16
+
+
+def test_training_curves_are_persistent_outputs() -> None:
+    """DVC deletes a non-persistent output before re-running its stage: a resumed run would lose the
+    curve up to its checkpoint (the engine keeps it, `tests/training`), so every live/ out persists."""
+    import yaml
+
+    spec = yaml.safe_load((ROOT / "dvc.yaml").read_text(encoding="utf-8"))
+    live = {}
+    for name, stage in spec["stages"].items():
+        for out in stage.get("do", stage).get("outs", []):
+            if isinstance(out, dict) and next(iter(out)).endswith("/live"):
+                live[name] = next(iter(out.values()))
+    assert set(live) == {"pretrain", "area_net", "adapt"}
+    assert all(options == {"cache": False, "persist": True} for options in live.values()), live
