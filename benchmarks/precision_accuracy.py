@@ -38,11 +38,11 @@ def _cpu_bf16() -> str:
     return f"native ({', '.join(native)})" if native else "emulated (no AVX512-BF16 / AMX on this CPU)"
 
 
-def measure(checkpoint_path: Path, target: str, data_root: Path) -> dict[str, dict[str, object]]:
+def measure(checkpoint_path: Path, target: str, data_root: Path, max_pairs: int | None = None):
+    """Yield (precision, row) as each is measured: fp32 first, then bf16."""
     checkpoint = load_checkpoint(checkpoint_path, "cpu")
-    pairs = pairs_with_ground_truth(target, data_root)
+    pairs = pairs_with_ground_truth(target, data_root)[:max_pairs]
     images = [(read_image(p.left), read_image(p.right), read_disparity(p.disparity)) for p in pairs]
-    rows = {}
     for precision in PRECISIONS:
         set_precision(precision)
         dense, labels = ErrorCounts(), {f"{m}<{t}": [ErrorCounts(), 0, 0] for m, t in LABELS}
@@ -59,10 +59,9 @@ def measure(checkpoint_path: Path, target: str, data_root: Path) -> dict[str, di
                 entry[1] += int(mask.sum())
                 entry[2] += mask.size
         set_precision("fp32")
-        rows[precision] = {"dense": dense.as_metrics(), "seconds": statistics.median(seconds),
-                           "labels": {name: (kept / total, counts.as_metrics()["d1_all"])
-                                      for name, (counts, kept, total) in labels.items()}}
-    return rows
+        yield precision, {"dense": dense.as_metrics(), "seconds": statistics.median(seconds), "pairs": len(images),
+                          "labels": {name: (kept / total, counts.as_metrics()["d1_all"])
+                                     for name, (counts, kept, total) in labels.items()}}
 
 
 def main() -> None:
@@ -71,17 +70,19 @@ def main() -> None:
     parser.add_argument("--targets", nargs="+", default=["synthetic-target", "middlebury-motorcycle"])
     parser.add_argument("--data-root", type=Path, default=REPO / "data")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--max-pairs", type=int, default=None,
+                        help="the first N labelled pairs of each target (emulated bf16 is slow)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(f"{args.checkpoint}, {args.threads} threads; bf16 here is {_cpu_bf16()}")
-    header = f"{'target':<22} {'precision':<9} {'EPE':>6} {'D1 %':>6} {'bad-2 %':>8} {'s/pair':>7}"
+    header = f"{'target':<22} {'pairs':>5} {'precision':<9} {'EPE':>6} {'D1 %':>6} {'bad-2 %':>8} {'s/pair':>7}"
     header += "".join(f" {name + ' density':>18} {name + ' D1':>13}" for name in (f"{m}<{t}" for m, t in LABELS))
     print(header)
     for target in args.targets:
-        for precision, row in measure(args.checkpoint, target, args.data_root).items():
+        for precision, row in measure(args.checkpoint, target, args.data_root, args.max_pairs):
             dense = row["dense"]
-            line = (f"{target:<22} {precision:<9} {dense['epe']:>6.2f} {dense['d1_all']:>6.2f} {dense['bad2']:>8.2f}"
-                    f" {row['seconds']:>7.2f}")
+            line = (f"{target:<22} {row['pairs']:>5} {precision:<9} {dense['epe']:>6.2f} {dense['d1_all']:>6.2f}"
+                    f" {dense['bad2']:>8.2f} {row['seconds']:>7.2f}")
             line += "".join(f" {100 * density:>17.1f}% {d1:>12.2f}%" for density, d1 in row["labels"].values())
             print(line, flush=True)
 
