@@ -38,8 +38,8 @@ def _pairs(folder: Path, n: int):
     from ucfnet.data.formats import write_image
     from ucfnet.data.specs import resolve_dataset
 
-    rng = np.random.default_rng(0)
     for k in range(n):
+        rng = np.random.default_rng(k)  # pair k's content depends on k only: pairs are never duplicates
         for side in ("left", "right"):
             path = folder / side / f"img{k:04d}.png"
             if not path.exists():
@@ -109,9 +109,11 @@ def main() -> None:
                 for mode in ("full", "incremental"):
                     command = [sys.executable, __file__, "--child", "--mode", mode, "--n", str(n), "--k", str(k),
                                "--workdir", tmp, "--threads", str(args.threads), "--checkpoint", args.checkpoint]
-                    out = subprocess.run(command, check=True, capture_output=True, text=True,
-                                         env={**os.environ, "TQDM_DISABLE": "1"}).stdout
-                    rows[mode] = json.loads(out.strip().splitlines()[-1])
+                    done = subprocess.run(command, capture_output=True, text=True,
+                                          env={**os.environ, "TQDM_DISABLE": "1"})
+                    if done.returncode:
+                        raise SystemExit(f"{mode} N={n} k={k} failed:\n{done.stderr}")
+                    rows[mode] = json.loads(done.stdout.strip().splitlines()[-1])
                 full, incremental = rows["full"], rows["incremental"]
                 print(f"{n:>5} {k:>3} {full['seconds']:>8.1f} {incremental['seconds']:>14.2f}"
                       f" {full['seconds'] / incremental['seconds']:>6.0f} {full['peak_rss_mib']:>14.0f}"
