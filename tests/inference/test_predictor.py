@@ -282,5 +282,9 @@ def test_two_infer_runs_into_one_folder_leave_one_runs_whole_set(tmp_path):
     assert record["model_sha256"] == file_checksum(checkpoints[winner])
     expected = predict_pair(load_checkpoint(checkpoints[winner]), read_image(pairs[winner].left),
                             read_image(pairs[winner].right))
-    np.testing.assert_allclose(read_pfm(out / "disparity.pfm"), expected.disparity, atol=1e-4)
-    np.testing.assert_allclose(read_pfm(out / "uncertainty_pixel.pfm"), expected.sigma, atol=1e-4)
+    # two forwards at once split their threads differently: equal to float rounding, not bit for bit
+    np.testing.assert_allclose(read_pfm(out / "disparity.pfm"), expected.disparity, atol=2e-3)
+    np.testing.assert_allclose(read_pfm(out / "uncertainty_pixel.pfm"), expected.sigma, atol=2e-3)
+    loser = predict_pair(load_checkpoint(checkpoints[1 - winner]), read_image(pairs[1 - winner].left),
+                         read_image(pairs[1 - winner].right))
+    assert np.abs(read_pfm(out / "disparity.pfm") - loser.disparity).max() > 0.1  # not the other run's map

@@ -69,7 +69,8 @@ def test_round_labels_with_the_sgbm_filter_match_opencv_on_a_real_texture(tmp_pa
                             np.full(left.shape[:2], 0.9, np.float32))
     save_prediction(store / "p0.npz", prediction)
     write_rows([{"pair_id": "p0", "npz": "p0.npz", "height": 48, "width": 96, "sigma_mean": 1.0,
-                 "sigma_median": 1.0, "area_mean": 0.9, "seconds": 0.0}], PREDICTION_SCHEMA, store / PREDICTIONS_TABLE)
+                 "sigma_median": 1.0, "area_mean": 0.9, "seconds": 0.0, "model_sha256": "test", "precision": "fp32"}],
+               PREDICTION_SCHEMA, store / PREDICTIONS_TABLE)
     table = write_round_labels(store, [pair], tmp_path / "labels", method="sgbm", threshold=1.0, round_name="r1",
                                model_checksum="x", params_hash="y", sgbm=SgbmParams(num_disparities=16))
     label = read_kitti_disparity(tmp_path / "labels" / "p0.png")
