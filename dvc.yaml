@@ -411,6 +411,7 @@ stages:
         - rounds.${key}.area_lr
         - rounds.${key}.crop
         - rounds.${key}.batch_size
+        - rounds.${key}.sampling
         - area_net.delta
         - pretrain.loss_weights
       outs:

@@ -48,8 +48,8 @@ pretrain:
   crop: [128, 256]
   batch_size: 2
   lr: 0.001
-  relu_epochs: 7        # switch training: ReLU first (paper 20) …
-  mish_epochs: 5        # … then Mish (paper 15)
+  relu_epochs: 4        # switch training: ReLU first (paper 20) …
+  mish_epochs: 3        # … then Mish (paper 15)
   refine_epochs: 1      # refinement alone, trunk frozen (paper 20)
   refine_lr: 0.0001
   mish_milestones: []  # no decay in this short run (paper: [0.6667, 0.8, 0.9333])
@@ -88,6 +88,8 @@ rounds:
     area_lr: 0.001
     crop: [128, 256]
     batch_size: 2
+    sampling: pixels      # crops shared out by pixel count: the 500×741 motorcycle is 5× a synthetic pair
+                          # (paper: one crop per image, its KITTI images share one size)
   r2:
     predict_model: runs/rounds/r1/model.pt
     init_model: runs/rounds/r1/model.pt  # round 1's model trained on; measured better here than the paper's
@@ -102,6 +104,8 @@ rounds:
     area_lr: 0.001
     crop: [128, 256]
     batch_size: 2
+    sampling: pixels      # crops shared out by pixel count: the 500×741 motorcycle is 5× a synthetic pair
+                          # (paper: one crop per image, its KITTI images share one size)
 
 iterate:
   final_round: null     # null = the last round

@@ -89,6 +89,7 @@ rounds:
     area_lr: 0.001
     crop: [256, 512]
     batch_size: 16        # global batch (paper)
+    sampling: pair        # one crop per image an epoch (the paper's KITTI images share one size)
   r2:
     predict_model: runs/rounds/r1/model.pt
     init_model: runs/area_net/model.pt   # the pre-trained model, fine-tuned again (paper §4, iteration number)
@@ -101,7 +102,8 @@ rounds:
     area_epochs: 15
     area_lr: 0.001
     crop: [256, 512]
-    batch_size: 8
+    batch_size: 16        # global batch (paper)
+    sampling: pair
 
 iterate:
   final_round: null     # null = the last round

@@ -45,7 +45,8 @@ def main() -> None:
                          sorted(labels), params.common.seed)
     result = adapt(
         stereo, area,
-        stereo_dataset(pairs, round_params.crop, augment=True, seed=params.common.seed, label_paths=labels),
+        stereo_dataset(pairs, round_params.crop, augment=True, seed=params.common.seed, label_paths=labels,
+                       sampling=round_params.sampling),
         schedule, LoopOptions.from_params(params.common, round_params.batch_size),
         checkpoint=resume, live_dir=out_dir / "live",
     )

@@ -173,6 +173,9 @@ class RoundParams(Section):
     area_lr: PositiveFloat = 1e-3
     crop: CropSize = (256, 512)
     batch_size: PositiveInt = 16  # global (all processes together under torchrun)
+    # pair: one crop per labelled pair an epoch (the paper's KITTI images share one size);
+    # pixels: crops shared out by pixel count, so a large image is not one item among many small ones
+    sampling: Literal["pair", "pixels"] = "pair"
 
     @model_validator(mode="after")
     def _threshold_range(self) -> RoundParams:

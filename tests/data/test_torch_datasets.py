@@ -12,7 +12,7 @@ from torch.utils.data import DataLoader
 from ucfnet.data.augment import AugmentConfig, asymmetric_chromatic, asymmetric_occlusion, random_crop
 from ucfnet.data.formats import write_image, write_kitti_disparity, write_pfm
 from ucfnet.data.pairs import make_pair
-from ucfnet.data.torch_datasets import StereoEvalDataset, StereoTrainDataset
+from ucfnet.data.torch_datasets import StereoEvalDataset, StereoTrainDataset, pixel_proportional_items
 from ucfnet.errors import DatasetError, InputFileError
 
 H, W = 20, 30
@@ -104,7 +104,36 @@ def test_label_of_the_wrong_size_names_the_file(tmp_path):
         dataset[0]
 
 
-def test_asymmetric_chromatic_changes_views_differently():
+def test_pixel_sampling_shares_an_epoch_by_pixel_count(tmp_path):
+    # four pairs of 600 pixels (different shapes, so different pair ids) and one of 2,400
+    small = [_pair(tmp_path, name, size=size) for name, size in zip("abcd", [(20, 30), (30, 20), (10, 60), (60, 10)])]
+    large = _pair(tmp_path, "big", size=(80, 30))
+    dataset = StereoTrainDataset([*small, large], crop_hw=(8, 12), augment=False, sampling="pixels")
+    assert len(dataset) == 5  # the epoch length (and so a stage's step count) is unchanged
+    counts = {}
+    for epoch in range(4):
+        dataset.set_epoch(epoch)
+        ids = [dataset[i]["pair_id"] for i in range(len(dataset))]
+        assert ids.count(large.pair_id) == 2  # quota 5 * 4/8 = 2.5: two or three, here two
+        for pair_id in ids:
+            counts[pair_id] = counts.get(pair_id, 0) + 1
+    assert counts[large.pair_id] == 8 and sorted(counts.values())[:4] >= [2, 2, 2, 2]  # the small pairs take turns
+    per_pair = StereoTrainDataset([*small, large], crop_hw=(8, 12), augment=False)
+    assert [per_pair[i]["pair_id"] for i in range(5)] == [p.pair_id for p in (*small, large)]
+
+
+def test_pixel_proportional_items_apportion_exactly():
+    items = pixel_proportional_items([100, 100, 800], seed=0, epoch=0)
+    assert len(items) == 3 and np.bincount(items, minlength=3).tolist() == [0, 0, 3]
+    assert np.bincount(pixel_proportional_items([1] * 6, seed=3, epoch=9)).tolist() == [1] * 6
+    with pytest.raises(DatasetError, match="positive count"):
+        pixel_proportional_items([10, 0], seed=0, epoch=0)
+
+
+def test_an_unknown_sampling_is_one_error(tmp_path):
+    with pytest.raises(DatasetError, match="sampling 'area': expected one of pair, pixels"):
+        StereoTrainDataset([_pair(tmp_path, "a")], crop_hw=(8, 12), sampling="area")
+
     rng = np.random.default_rng(0)
     image = rng.uniform(0.2, 0.8, size=(16, 16, 3)).astype(np.float32)
     left, right = asymmetric_chromatic(rng, image, image.copy(), AugmentConfig())

@@ -1,4 +1,4 @@
-"""The engines of the ``prepare`` and ``manifests`` stages (the stages only call them).
+"""The engines of the ``prepare``, ``source_manifests`` and ``target_manifests`` stages (the stages only call them).
 
 ``prepare_builtin_datasets`` writes every built-in dataset; ``write_manifests`` resolves every
 dataset spec named in params into a Parquet manifest. Each folder and file is replaced atomically,

@@ -39,12 +39,14 @@ REFINED_WEIGHTS: Mapping[str, float] = MappingProxyType({"refined": 1.0})
 
 
 def stereo_dataset(pairs: Sequence[StereoPair], crop_hw: tuple[int, int], *, augment: bool, seed: int,
-                   label_paths: Mapping[str, Path] | None = None) -> StereoTrainDataset:
-    """The training items of a stage: random crops, the paper's augmentation, GT or pseudo-labels."""
+                   label_paths: Mapping[str, Path] | None = None, sampling: str = "pair") -> StereoTrainDataset:
+    """The training items of a stage: random crops, the paper's augmentation, GT or pseudo-labels,
+    one crop per pair an epoch or (``sampling="pixels"``) crops in proportion to pixel counts."""
     if label_paths is not None and not pairs:
         raise DatasetError("adaptation: no pair has a usable pseudo-label (every label was empty or "
                            "missing); expected at least one labelled pair")
-    return StereoTrainDataset(pairs, crop_hw, augment=augment, seed=seed, label_paths=label_paths)
+    return StereoTrainDataset(pairs, crop_hw, augment=augment, seed=seed, label_paths=label_paths,
+                              sampling=sampling)
 
 
 def stage_loss(weights: Mapping[str, float], max_disp: int) -> LossFn:
