@@ -48,8 +48,8 @@ pretrain:
   crop: [128, 256]
   batch_size: 2
   lr: 0.001
-  relu_epochs: 4        # switch training: ReLU first (paper 20) …
-  mish_epochs: 3        # … then Mish (paper 15)
+  relu_epochs: 7        # switch training: ReLU first (paper 20) …
+  mish_epochs: 5        # … then Mish (paper 15); 4 + 3 measured far worse to the end (docs/results.md)
   refine_epochs: 1      # refinement alone, trunk frozen (paper 20)
   refine_lr: 0.0001
   mish_milestones: []  # no decay in this short run (paper: [0.6667, 0.8, 0.9333])
