@@ -97,7 +97,8 @@ rounds:
     filter: sgbm_area     # SGBM-LRC pixels the round-1 model agrees with (1 px), and every pixel with U_area < t
     threshold: 0.4
     epochs: 12
-    lr: 0.0005
+    lr: 0.0001            # a gentle second pass from round 1's model (5e-4 undid round 1's gain here:
+                          # docs/results.md)
     refine_epochs: 1
     refine_lr: 0.0001
     area_epochs: 0
