@@ -192,7 +192,10 @@ stages:
       - data/manifests/source
       - data/synthetic
     params:
-      - common
+      - common.device
+      - common.seed
+      - common.mixed_precision
+      - common.max_pixels
       - model
       - pretrain
       - prepare.source            # pretrain.scenes generated: the domain its fresh scenes come from
@@ -200,7 +203,6 @@ stages:
       - runs/pretrain/model.pt:
           persist: true
       - runs/pretrain/live:            # persistent: a resumed run keeps the curve up to its checkpoint
-          cache: false
           persist: true
     metrics:
       - metrics/pretrain.json:
@@ -239,14 +241,16 @@ stages:
       - data/synthetic
       - runs/pretrain/model.pt
     params:
-      - common
+      - common.device
+      - common.seed
+      - common.mixed_precision
+      - common.max_pixels
       - area_model
       - area_net
     outs:
       - runs/area_net/model.pt:
           persist: true
       - runs/area_net/live:            # persistent: a resumed run keeps the curve up to its checkpoint
-          cache: false
           persist: true
     metrics:
       - metrics/area_net.json:
@@ -288,7 +292,6 @@ stages:
         - ${item.predict_model}
       params:
         - common.device
-        - common.num_threads
         - common.max_pixels
         - inference
         - rounds.${key}.predict_model
@@ -401,7 +404,10 @@ stages:
         - runs/rounds/${key}/labels
         - ${item.init_model}
       params:
-        - common
+        - common.device
+        - common.seed
+        - common.mixed_precision
+        - common.max_pixels
         - rounds.${key}.init_model
         - rounds.${key}.epochs
         - rounds.${key}.lr
@@ -418,7 +424,6 @@ stages:
         - runs/rounds/${key}/model.pt:
             persist: true
         - runs/rounds/${key}/live:
-            cache: false
             persist: true
       metrics:
         - metrics/rounds/${key}/adapt.json:
@@ -509,7 +514,10 @@ stages:
       - data/synthetic
       - runs/iterate
     params:
-      - common
+      - common.device
+      - common.seed
+      - common.mixed_precision
+      - common.max_pixels
       - mono
       - sgbm
     outs:
@@ -567,7 +575,6 @@ stages:
       - runs/mono
     params:
       - common.device
-      - common.num_threads
       - common.max_pixels
       - inference
       - evaluate

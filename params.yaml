@@ -3,7 +3,7 @@
 common:
   device: auto          # auto (CUDA when available, else CPU), cpu, or cuda:N
   seed: 0
-  num_threads: 2        # torch intra-op threads on CPU (0 = torch's default)
+  num_threads: 2        # torch intra-op threads on CPU (0 = torch's default); untracked by DVC: speed, not method
   mixed_precision: false  # autocast on CUDA only
   max_pixels: 16000000  # an image above this many pixels is refused from its header (ingest quarantines it)
 
