@@ -186,11 +186,20 @@ def test_threshold_change_reruns_round_two_onward(project: Path, first_repro: su
 
 
 def test_experiments_are_listed(project: Path, first_repro: subprocess.CompletedProcess[str]) -> None:
-    run(["dvc", "exp", "run", "-S", "rounds.r2.threshold=0.3", "--name", "r2-t030"], project)
+    result = run(["dvc", "exp", "run", "-S", "rounds.r2.threshold=0.3", "--name", "r2-t030"], project)
+    # the experiment restores every earlier output (the live/ curves included), so only round 2 on re-runs
+    assert ran_stages(result.stdout) == {"validate", "filter@r2", "adapt@r2", "iterate", "mono_train", "evaluate"}
     shown = run(["dvc", "exp", "show", "--no-pager", "--json"], project).stdout
     assert "r2-t030" in shown
     table = run(["dvc", "exp", "show", "--no-pager", "--md"], project).stdout
     assert "rounds.r2.threshold" in table or "threshold" in table
+
+
+def test_a_checkout_restores_every_output(project: Path, first_repro: subprocess.CompletedProcess[str]) -> None:
+    shutil.rmtree(project / "runs")
+    run(["dvc", "checkout", "-q"], project)
+    assert "up to date" in run(["dvc", "status"], project).stdout.lower()
+    assert ran_stages(run(["dvc", "repro"], project).stdout) <= {"validate"}
 
 
 def test_bad_params_fail_before_work(project: Path, first_repro: subprocess.CompletedProcess[str]) -> None:
