@@ -73,7 +73,9 @@ def test_runtime_imports_no_network_loss_or_dataset() -> None:
 
 def test_training_curves_are_persistent_outputs() -> None:
     """DVC deletes a non-persistent output before re-running its stage: a resumed run would lose the
-    curve up to its checkpoint (the engine keeps it, `tests/training`), so every live/ out persists."""
+    curve up to its checkpoint (the engine keeps it, `tests/training`), so every live/ out persists.
+    And it is cached: under the git-ignored runs/ a `cache: false` out can never be restored, so
+    every experiment and fresh checkout would see its stage as changed."""
     import yaml
 
     spec = yaml.safe_load((ROOT / "dvc.yaml").read_text(encoding="utf-8"))
@@ -83,4 +85,4 @@ def test_training_curves_are_persistent_outputs() -> None:
             if isinstance(out, dict) and next(iter(out)).endswith("/live"):
                 live[name] = next(iter(out.values()))
     assert set(live) == {"pretrain", "area_net", "adapt"}
-    assert all(options == {"cache": False, "persist": True} for options in live.values()), live
+    assert all(options == {"persist": True} for options in live.values()), live
