@@ -13,7 +13,8 @@ from ucfnet.evaluation.seeds import experiments_from_exp_show, seed_report, spre
 
 def _rev(name: str, seed: int, filt: str, bad2: float, auc: float) -> dict:
     return {"rev": name * 5, "name": name, "data": {
-        "params": {"params.yaml": {"data": {"common": {"seed": seed}, "rounds": {"r1": {"filter": filt}},
+        "params": {"params.yaml": {"data": {"common": {"seed": seed, "num_threads": 1 + seed % 2},
+                                            "rounds": {"r1": {"filter": filt}},
                                             "model": {"cascade_planes": [16, 12]}}}},
         "metrics": {
             "metrics/evaluate.json": {"data": {"middlebury-motorcycle": {
@@ -38,7 +39,7 @@ def _payload() -> list[dict]:
     return [workspace, {"rev": "abc", "data": {}, "experiments": experiments}]
 
 
-def test_experiments_group_by_every_param_but_the_seed():
+def test_experiments_group_by_every_param_but_the_seed_and_thread_count():
     grouped = spreads(experiments_from_exp_show(_payload()))
     assert set(grouped) == {"rounds.r1.filter=sgbm", "rounds.r1.filter=area"}
     sgbm = grouped["rounds.r1.filter=sgbm"]["eval/middlebury-motorcycle/r1/bad2"]

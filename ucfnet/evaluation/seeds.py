@@ -2,8 +2,9 @@
 
 A seed changes the initialisation, the data order and the augmentations, not the data, so the
 spread of a metric over seeds is the run-to-run noise an effect has to exceed. Experiments whose
-params differ only in ``common.seed`` form one *variant* (for example the default label sources and
-the paper's area filter); each variant's metrics are reduced to mean, sample standard deviation
+params differ only in ``common.seed`` (and ``common.num_threads``, a speed knob DVC does not track)
+form one *variant* (for example the default label sources and the paper's area filter); each
+variant's metrics are reduced to mean, sample standard deviation
 and count. ``ucfnet seeds`` prints the tables (round table, teacher comparison, AUCs, mono).
 """
 
@@ -20,6 +21,7 @@ from typing import Any
 from ucfnet.errors import InputFileError
 
 SEED_KEY = "common.seed"
+NOT_A_VARIANT = frozenset({SEED_KEY, "common.num_threads"})  # runs of one method differ in these
 ROUND_MODELS = ("pretrained", "r1", "r2", "sgbm")
 MONO_KINDS = ("pseudo_label", "dense", "ground_truth")
 AUC_SOURCES = ("U_area", "U_pixel", "LRC")
@@ -90,14 +92,14 @@ def run_exp_show() -> list[Mapping[str, Any]]:
 
 
 def variant_of(experiment: Experiment, varying: Iterable[str]) -> str:
-    """The variant label: the values of the params that vary across experiments, the seed left out."""
+    """The variant label: the values of the params that vary across experiments."""
     parts = [f"{key}={experiment.params.get(key)}" for key in varying]
     return ", ".join(parts) or "default"
 
 
 def varying_params(experiments: Sequence[Experiment]) -> list[str]:
-    """Params whose value differs between experiments, other than the seed."""
-    keys = sorted({k for e in experiments for k in e.params} - {SEED_KEY})
+    """Params whose value differs between experiments, other than the seed and the thread count."""
+    keys = sorted({k for e in experiments for k in e.params} - NOT_A_VARIANT)
     return [k for k in keys if len({json.dumps(e.params.get(k)) for e in experiments}) > 1]
 
 
