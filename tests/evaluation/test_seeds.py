@@ -18,6 +18,7 @@ def _rev(name: str, seed: int, filt: str, bad2: float, auc: float) -> dict:
                                             "model": {"cascade_planes": [16, 12]}}}},
         "metrics": {
             "metrics/evaluate.json": {"data": {"middlebury-motorcycle": {
+                "pretrained": {"bad2": bad2 + 10 + seed},
                 "r1": {"bad2": bad2, "d1_all": bad2 - 2, "bad2_on_sgbm_pixels": bad2 / 2},
                 "sgbm": {"bad2": 18.5, "d1_all": 17.0}}}},
             "metrics/sparsification.json": {"data": {"middlebury-motorcycle": {"U_area": auc, "U_pixel": 20.0}}},
@@ -53,6 +54,8 @@ def test_seed_report_tables_and_cli(tmp_path, capsys):
     assert "| rounds.r1.filter=sgbm | r1 | 21.00 ± 1.41 (2) |" in report
     assert "| rounds.r1.filter=sgbm | sgbm | 18.50 ± 0.00 (2) |" in report
     assert "10.50 ± 0.71 (2)" in report  # bad-2 on SGBM's pixels
+    assert "| rounds.r1.filter=sgbm | pretrained → r1 | -10.50 ± 0.71 (2) |" in report  # paired: 30→20, 33→22
+    assert "r1 → r2" not in report  # no round-2 figures, no step
     saved = tmp_path / "exp.json"
     saved.write_text(json.dumps(_payload()))
     out = tmp_path / "seeds.md"

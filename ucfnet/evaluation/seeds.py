@@ -23,6 +23,7 @@ from ucfnet.errors import InputFileError
 SEED_KEY = "common.seed"
 NOT_A_VARIANT = frozenset({SEED_KEY, "common.num_threads"})  # runs of one method differ in these
 ROUND_MODELS = ("pretrained", "r1", "r2", "sgbm")
+ROUND_STEPS = (("pretrained", "r1"), ("r1", "r2"), ("pretrained", "r2"))
 MONO_KINDS = ("pseudo_label", "dense", "ground_truth")
 AUC_SOURCES = ("U_area", "U_pixel", "LRC")
 
@@ -104,12 +105,20 @@ def varying_params(experiments: Sequence[Experiment]) -> list[str]:
 
 
 def quantities(experiment: Experiment) -> dict[str, float]:
-    """The figures the seed tables show, by a flat name (``eval/<target>/<model>/<metric>``, …)."""
+    """The figures the seed tables show, by a flat name (``eval/<target>/<model>/<metric>``, …).
+
+    ``step/<target>/<a> → <b>`` is one seed's change of the headline from model a to model b: its
+    spread over seeds is the paired noise a round's effect has to exceed."""
     out: dict[str, float] = {}
     for target, per_model in (experiment.metrics.get("metrics/evaluate.json") or {}).items():
         for model, values in per_model.items():
             for metric, value in values.items():
                 out[f"eval/{target}/{model}/{metric}"] = value
+    for target, per_model in (experiment.metrics.get("metrics/evaluate.json") or {}).items():
+        for before, after in ROUND_STEPS:
+            pair = [(per_model.get(m) or {}).get(_headline(target)) for m in (before, after)]
+            if all(isinstance(v, (int, float)) for v in pair):
+                out[f"step/{target}/{before} → {after}"] = pair[1] - pair[0]
     for target, per_source in (experiment.metrics.get("metrics/sparsification.json") or {}).items():
         for source, value in per_source.items():
             out[f"auc/{target}/{source}"] = value
@@ -180,6 +189,13 @@ def round_table(grouped: Mapping[str, Mapping[str, Spread]]) -> str:
                           lambda m, t: f"eval/{t}/{m}/{_headline(t)}")
 
 
+def step_table(grouped: Mapping[str, Mapping[str, Spread]]) -> str:
+    """Markdown: per variant, each round's change of each target's headline, paired per seed."""
+    targets = _targets(grouped)
+    return _variant_table(grouped, "step", [f"{a} → {b}" for a, b in ROUND_STEPS], targets,
+                          [f"{t} {_headline(t)} change" for t in targets], lambda step, t: f"step/{t}/{step}")
+
+
 def teacher_table(grouped: Mapping[str, Mapping[str, Spread]]) -> str:
     """Markdown: each model's bad-2 on the pixels SGBM keeps, per target."""
     targets = _targets(grouped)
@@ -214,6 +230,7 @@ def seed_report(experiments: Sequence[Experiment]) -> str:
     return "\n\n".join([
         f"Experiments: {names}. Figures are mean ± sample std (number of seeds).",
         "### Target error per round\n\n" + round_table(grouped),
+        "### Round steps, paired per seed (negative: the later model is better)\n\n" + step_table(grouped),
         "### Every model on the pixels SGBM keeps\n\n" + teacher_table(grouped),
         "### Sparsification AUC\n\n" + auc_table(grouped),
         "### Monocular depth\n\n" + mono_table(grouped),
