@@ -114,7 +114,6 @@ def quantities(experiment: Experiment) -> dict[str, float]:
         for model, values in per_model.items():
             for metric, value in values.items():
                 out[f"eval/{target}/{model}/{metric}"] = value
-    for target, per_model in (experiment.metrics.get("metrics/evaluate.json") or {}).items():
         for before, after in ROUND_STEPS:
             pair = [(per_model.get(m) or {}).get(_headline(target)) for m in (before, after)]
             if all(isinstance(v, (int, float)) for v in pair):
