@@ -94,8 +94,8 @@ rounds:
     predict_model: runs/rounds/r1/model.pt
     init_model: runs/rounds/r1/model.pt  # round 1's model trained on; measured better here than the paper's
                                          # reading (the pre-trained model again, params/paper.yaml): docs/results.md
-    filter: sgbm_area     # SGBM-LRC pixels the round-1 model agrees with (1 px), and every pixel with U_area < t
-    threshold: 0.4
+    filter: sgbm          # round 1's SGBM-LRC labels again: measured better here than `sgbm_area` 0.4
+    threshold: 1.0        # (synthetic target −1.03 ± 0.41 D1 over 3 seeds, paired): docs/results.md
     epochs: 12
     lr: 0.0001            # a gentle second pass from round 1's model (5e-4 undid round 1's gain here:
                           # docs/results.md)

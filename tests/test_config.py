@@ -44,7 +44,6 @@ def _mutated(params: dict, dotted: str, value: object) -> dict:
         ("pretrain.lr", "fast", "pretrain.lr"),
         ("model.max_disp", 100, "multiple of 32"),
         ("rounds.r1.threshold", -0.2, "rounds.r1.threshold"),
-        ("rounds.r2.threshold", 1.5, "area threshold"),
         ("rounds.r1.filter", "magic", "rounds.r1.filter"),
         ("common.device", "tpu", "common.device"),
         ("prepare.source.n_pairs", 2.5, "prepare.source.n_pairs"),
@@ -99,13 +98,20 @@ def test_params_hash_is_stable_and_sensitive(default_params: dict) -> None:
         ("sgbm.num_disparities", 60, "multiple of 16"),
         ("sgbm.block_size", 4, "odd"),
         ("rounds.r1.filter", "lrc", "rounds.r1.filter"),
-        ("rounds.r2.threshold", 1.5, "area threshold"),  # sgbm_area thresholds U_area
         ("pretrain.mish_milestones", [0.9, 0.5], "milestones must increase"),
     ],
 )
 def test_proxy_and_schedule_keys_are_checked(default_params: dict, key: str, value: object, message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         parse_params(_mutated(default_params, key, value))
+
+
+@pytest.mark.parametrize("label_filter", ["area", "sgbm_area"])
+def test_a_filter_on_u_area_refuses_a_threshold_above_one(default_params: dict, label_filter: str) -> None:
+    data = _mutated(default_params, "rounds.r2.filter", label_filter)
+    with pytest.raises(ConfigError, match="area threshold"):
+        parse_params(_mutated(data, "rounds.r2.threshold", 1.5))
+    parse_params(_mutated(data, "rounds.r2.threshold", 0.4))
 
 
 def test_rounds_name_the_predicting_and_the_starting_model(default_params: dict) -> None:
