@@ -1,4 +1,5 @@
-# Embedded default profile: the whole `dvc repro` on a 2-core CPU in about half an hour.
+# Embedded default profile: the whole `dvc repro` takes about an hour on a 2-core AVX2 CPU
+# (one thread per stage beside another run: 72 min; docs/results.md).
 # The paper's settings are in params/paper.yaml (see the README to switch).
 common:
   device: auto          # auto (CUDA when available, else CPU), cpu, or cuda:N
