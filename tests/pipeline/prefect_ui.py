@@ -121,6 +121,9 @@ def look_at_flow_run(base: str, flow_run_id: str, run_name: str, task_name: str,
         browser = playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS)
         try:
             page = browser.new_page(viewport={"width": 1440, "height": 1000})
+            # The community sign-up dialog can open seconds after the page (late on a loaded
+            # machine) and then blocks every click: Playwright skips it whenever it shows.
+            page.add_locator_handler(page.get_by_role("button", name="Skip", exact=True), lambda skip: skip.click())
             page.goto(f"{base}/runs/flow-run/{flow_run_id}", wait_until="domcontentloaded", timeout=timeout_ms)
             page.get_by_text(run_name).first.wait_for(timeout=timeout_ms)
             _dismiss_popups(page)
