@@ -171,6 +171,7 @@ stages:
       - ucfnet/data/generated.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
+      - ucfnet/data/sampling.py
       - ucfnet/data/specs.py
       - ucfnet/data/synthetic.py
       - ucfnet/data/textures.py
@@ -221,6 +222,7 @@ stages:
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
+      - ucfnet/data/sampling.py
       - ucfnet/data/specs.py
       - ucfnet/data/torch_datasets.py
       - ucfnet/errors.py
@@ -375,6 +377,7 @@ stages:
         - ucfnet/data/formats.py
         - ucfnet/data/manifest.py
         - ucfnet/data/pairs.py
+        - ucfnet/data/sampling.py
         - ucfnet/data/specs.py
         - ucfnet/data/torch_datasets.py
         - ucfnet/errors.py
@@ -489,6 +492,7 @@ stages:
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
+      - ucfnet/data/sampling.py
       - ucfnet/data/specs.py
       - ucfnet/data/torch_datasets.py
       - ucfnet/errors.py

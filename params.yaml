@@ -89,8 +89,8 @@ rounds:
     area_lr: 0.001
     crop: [128, 256]
     batch_size: 2
-    sampling: pixels      # crops shared out by pixel count: the 500×741 motorcycle is 5× a synthetic pair
-                          # (paper: one crop per image, its KITTI images share one size)
+    sampling: dataset     # each target dataset half the crops (the motorcycle 20 of 41, not 4 by pixel
+                          # count); paper: one crop per image, its KITTI images share one size
   r2:
     predict_model: runs/rounds/r1/model.pt
     init_model: runs/rounds/r1/model.pt  # round 1's model trained on; measured better here than the paper's
@@ -106,8 +106,8 @@ rounds:
     area_lr: 0.001
     crop: [128, 256]
     batch_size: 2
-    sampling: pixels      # crops shared out by pixel count: the 500×741 motorcycle is 5× a synthetic pair
-                          # (paper: one crop per image, its KITTI images share one size)
+    sampling: dataset     # each target dataset half the crops (the motorcycle 20 of 41, not 4 by pixel
+                          # count); paper: one crop per image, its KITTI images share one size
 
 iterate:
   final_round: null     # null = the last round

@@ -12,7 +12,7 @@ import json
 import os
 import re
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -155,15 +155,18 @@ class AreaNetParams(Section):
     checkpoint_every: PositiveInt = 200
 
 
-
 #: label sources a round can filter with: the paper's two, and the classical proxy beside them
-FILTERS = ("pixel", "area", "sgbm", "sgbm_area")
+Filter = Literal["pixel", "area", "sgbm", "sgbm_area"]
+FILTERS: tuple[str, ...] = get_args(Filter)
+#: how an epoch's crops are spread over the pairs (ucfnet.data.sampling)
+Sampling = Literal["pair", "pixels", "dataset"]
+SAMPLINGS: tuple[str, ...] = get_args(Sampling)
 
 
 class RoundParams(Section):
     predict_model: str  # predicts this round's pseudo-labels
     init_model: str  # the weights this round's training starts from (paper: the pre-trained model)
-    filter: Literal["pixel", "area", "sgbm", "sgbm_area"] = "area"
+    filter: Filter = "area"
     threshold: PositiveFloat = 0.2
     epochs: NonNegativeInt = 50
     lr: PositiveFloat = 1e-3
@@ -173,9 +176,7 @@ class RoundParams(Section):
     area_lr: PositiveFloat = 1e-3
     crop: CropSize = (256, 512)
     batch_size: PositiveInt = 16  # global (all processes together under torchrun)
-    # pair: one crop per labelled pair an epoch (the paper's KITTI images share one size);
-    # pixels: crops shared out by pixel count, so a large image is not one item among many small ones
-    sampling: Literal["pair", "pixels"] = "pair"
+    sampling: Sampling = "pair"
 
     @model_validator(mode="after")
     def _threshold_range(self) -> RoundParams:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,8 @@ from torch.utils.data import DataLoader
 from ucfnet.data.augment import AugmentConfig, asymmetric_chromatic, asymmetric_occlusion, random_crop
 from ucfnet.data.formats import write_image, write_kitti_disparity, write_pfm
 from ucfnet.data.pairs import make_pair
-from ucfnet.data.torch_datasets import StereoEvalDataset, StereoTrainDataset, pixel_proportional_items
+from ucfnet.data.sampling import proportional_items
+from ucfnet.data.torch_datasets import StereoEvalDataset, StereoTrainDataset
 from ucfnet.errors import DatasetError, InputFileError
 
 H, W = 20, 30
@@ -122,16 +124,32 @@ def test_pixel_sampling_shares_an_epoch_by_pixel_count(tmp_path):
     assert [per_pair[i]["pair_id"] for i in range(5)] == [p.pair_id for p in (*small, large)]
 
 
-def test_pixel_proportional_items_apportion_exactly():
-    items = pixel_proportional_items([100, 100, 800], seed=0, epoch=0)
+def test_dataset_sampling_gives_each_dataset_an_equal_share(tmp_path):
+    # three pairs of one dataset (600, 600 and 1,200 pixels) and one small pair of another
+    small = [_pair(tmp_path, name, size=size) for name, size in zip("abc", [(20, 30), (30, 20), (40, 30)])]
+    other = replace(_pair(tmp_path, "real", size=(10, 20)), dataset="kitti2015")
+    dataset = StereoTrainDataset([*small, other], crop_hw=(8, 12), augment=False, sampling="dataset")
+    assert len(dataset) == 4
+    for epoch in range(3):
+        dataset.set_epoch(epoch)
+        ids = [dataset[i]["pair_id"] for i in range(len(dataset))]
+        # quotas 4 * 1/2 for the other dataset; 4 * 1/2 * (1/4, 1/4, 1/2) = 0.5, 0.5, 1 within the first
+        assert ids.count(other.pair_id) == 2 and ids.count(small[2].pair_id) == 1
+        assert ids.count(small[0].pair_id) + ids.count(small[1].pair_id) == 1
+    by_pixels = StereoTrainDataset([*small, other], crop_hw=(8, 12), augment=False, sampling="pixels")
+    assert [by_pixels[i]["pair_id"] for i in range(4)].count(other.pair_id) == 0  # 200 of 2,600 pixels
+
+
+def test_proportional_items_apportion_exactly():
+    items = proportional_items([100, 100, 800], seed=0, epoch=0)
     assert len(items) == 3 and np.bincount(items, minlength=3).tolist() == [0, 0, 3]
-    assert np.bincount(pixel_proportional_items([1] * 6, seed=3, epoch=9)).tolist() == [1] * 6
-    with pytest.raises(DatasetError, match="positive count"):
-        pixel_proportional_items([10, 0], seed=0, epoch=0)
+    assert np.bincount(proportional_items([1] * 6, seed=3, epoch=9)).tolist() == [1] * 6
+    with pytest.raises(DatasetError, match="positive weight"):
+        proportional_items([10, 0], seed=0, epoch=0)
 
 
 def test_an_unknown_sampling_is_one_error(tmp_path):
-    with pytest.raises(DatasetError, match="sampling 'area': expected one of pair, pixels"):
+    with pytest.raises(DatasetError, match="sampling 'area': expected one of pair, pixels, dataset"):
         StereoTrainDataset([_pair(tmp_path, "a")], crop_hw=(8, 12), sampling="area")
 
     rng = np.random.default_rng(0)

@@ -14,16 +14,10 @@ import torch
 from torch.utils.data import Dataset
 
 from ucfnet.data.augment import AugmentConfig, augment_pair, random_crop
-from ucfnet.data.formats import image_size, read_disparity, read_image, read_kitti_disparity
+from ucfnet.data.formats import read_disparity, read_image, read_kitti_disparity
 from ucfnet.data.pairs import StereoPair
+from ucfnet.data.sampling import item_weights, proportional_items
 from ucfnet.errors import DatasetError, InputFileError
-from ucfnet.io.pixel_limit import header_size
-
-#: How an epoch's items are spread over pairs: one crop per pair (``pair``), or crops in
-#: proportion to each pair's pixel count (``pixels``), so every pixel of a pooled set of
-#: differently sized images is equally likely to be trained on.
-SAMPLINGS = ("pair", "pixels")
-
 
 def to_chw(image: np.ndarray) -> torch.Tensor:
     """An (h, w, 3) image as a contiguous (3, h, w) tensor."""
@@ -40,25 +34,6 @@ def _load_pair(pair: StereoPair) -> tuple[np.ndarray, np.ndarray]:
     return left, right
 
 
-def pixel_proportional_items(pixels: Sequence[int], seed: int, epoch: int) -> np.ndarray:
-    """The pair index of each of an epoch's ``len(pixels)`` items, shared out by pixel count.
-
-    Largest-remainder apportionment: pair i gets ``floor(q_i)`` or ``ceil(q_i)`` items, where
-    ``q_i = n * pixels_i / sum(pixels)``; ties between equal remainders are broken at random
-    from (seed, epoch), so pairs that lose a share in one epoch get it in another.
-    """
-    weights = np.asarray(pixels, dtype=np.float64)
-    if weights.ndim != 1 or weights.size == 0 or not np.all(weights > 0):
-        raise DatasetError(f"pixel counts {list(pixels)[:5]}: expected one positive count per pair")
-    n = weights.size
-    quota = n * weights / weights.sum()
-    counts = np.floor(quota).astype(np.int64)
-    jitter = np.random.default_rng([seed, epoch, 7919]).random(n) * 1e-9
-    extra = np.argsort(-(quota - counts + jitter), kind="stable")[: n - int(counts.sum())]
-    counts[extra] += 1
-    return np.repeat(np.arange(n), counts)
-
-
 def _check_disparity(disparity: np.ndarray, path: Path, image: np.ndarray) -> np.ndarray:
     if disparity.shape != image.shape[:2]:
         raise InputFileError(
@@ -68,19 +43,15 @@ def _check_disparity(disparity: np.ndarray, path: Path, image: np.ndarray) -> np
     return disparity
 
 
-def _pixel_count(pair: StereoPair) -> int:
-    height, width = header_size(pair.left) or image_size(pair.left)
-    return height * width
-
-
 class StereoTrainDataset(Dataset):
     """Random crops with the paper's augmentations, reproducible from (seed, epoch, index).
 
     With ``label_paths`` ({pair_id: KITTI PNG}) the disparity comes from those pseudo-labels
     instead of the ground truth. Call :meth:`set_epoch` before each epoch; DataLoader workers see
     the new epoch when they are (re)started, i.e. with ``persistent_workers=False``.
-    ``sampling="pixels"`` keeps ``len(pairs)`` items an epoch but gives each pair a share of them
-    proportional to its pixel count (:func:`pixel_proportional_items`); each item crops afresh.
+    ``sampling`` (:mod:`ucfnet.data.sampling`) other than ``pair`` keeps ``len(pairs)`` items an epoch
+    but gives each pair a share of them by pixel count, overall (``pixels``) or within its dataset
+    (``dataset``); each item crops afresh.
     """
 
     def __init__(
@@ -110,16 +81,14 @@ class StereoTrainDataset(Dataset):
         self.seed = int(seed)
         self.label_paths = None if label_paths is None else {k: Path(v) for k, v in label_paths.items()}
         self.augmentation = augmentation or AugmentConfig()
-        if sampling not in SAMPLINGS:
-            raise DatasetError(f"sampling {sampling!r}: expected one of {', '.join(SAMPLINGS)}")
-        self.pixels = None if sampling == "pair" else [_pixel_count(p) for p in self.pairs]
+        self.weights = item_weights(sampling, self.pairs)
         self.set_epoch(0)
 
     def set_epoch(self, epoch: int) -> None:
         """Select the crops and augmentations of ``epoch`` (and, by pixels, its pairs)."""
         self.epoch = int(epoch)
-        self._items = (np.arange(len(self.pairs)) if self.pixels is None
-                       else pixel_proportional_items(self.pixels, self.seed, self.epoch))
+        self._items = (np.arange(len(self.pairs)) if self.weights is None
+                       else proportional_items(self.weights, self.seed, self.epoch))
 
     def __len__(self) -> int:
         return len(self.pairs)

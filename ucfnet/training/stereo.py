@@ -41,7 +41,7 @@ REFINED_WEIGHTS: Mapping[str, float] = MappingProxyType({"refined": 1.0})
 def stereo_dataset(pairs: Sequence[StereoPair], crop_hw: tuple[int, int], *, augment: bool, seed: int,
                    label_paths: Mapping[str, Path] | None = None, sampling: str = "pair") -> StereoTrainDataset:
     """The training items of a stage: random crops, the paper's augmentation, GT or pseudo-labels,
-    one crop per pair an epoch or (``sampling="pixels"``) crops in proportion to pixel counts."""
+    one crop per pair an epoch or crops shared out by pixel count (``sampling``: ucfnet.data.sampling)."""
     if label_paths is not None and not pairs:
         raise DatasetError("adaptation: no pair has a usable pseudo-label (every label was empty or "
                            "missing); expected at least one labelled pair")
