@@ -1,5 +1,5 @@
-# Embedded default profile: the whole `dvc repro` takes about an hour on a 2-core AVX2 CPU
-# (one thread per stage beside another run: 72 min; docs/results.md).
+# Embedded default profile: the whole `dvc repro` takes 50–60 min on a 2-core AVX2 CPU
+# (52 min with one thread, beside two other runs, on 2026-12-17; docs/results.md).
 # The paper's settings are in params/paper.yaml (see the README to switch).
 common:
   device: auto          # auto (CUDA when available, else CPU), cpu, or cuda:N
