@@ -9,6 +9,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from ucfnet.models.ops.norm_act import mish
 from ucfnet.models.stereo.layers import conv_bn_act, conv_bn_act_3d
 
 
@@ -85,3 +86,22 @@ def test_mish_derivative_at_extremes() -> None:
     grad = torch.autograd.grad(ours.sum(), x)[0]
     assert torch.isfinite(grad).all()
     torch.testing.assert_close(grad, torch.autograd.grad(theirs.sum(), x)[0], rtol=1e-5, atol=1e-3)
+
+
+@pytest.mark.parametrize("layout", ["contiguous", "channels_last", "strided"])
+def test_mish_node_matches_stock_mish(layout: str) -> None:
+    """Values and gradients of the one-exponential Mish equal F.mish's, on every memory layout
+    (a strided, non-dense view takes F.mish itself)."""
+    torch.manual_seed(0)
+    x = torch.randn(2, 3, 4, 6, 300) * 6.0
+    if layout == "channels_last":
+        x = x.contiguous(memory_format=torch.channels_last_3d)
+    elif layout == "strided":
+        x = x[..., ::2]
+    x.requires_grad_()
+    grad = torch.randn_like(x).contiguous()  # a layout unlike x's: the node re-lays it out
+    ours, theirs = mish(x), F.mish(x)
+    torch.testing.assert_close(ours, theirs)
+    assert ours.stride() == theirs.stride() or layout == "strided"
+    torch.testing.assert_close(torch.autograd.grad((ours * grad).sum(), x),
+                               torch.autograd.grad((theirs * grad).sum(), x), rtol=1e-5, atol=1e-5)

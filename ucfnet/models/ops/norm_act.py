@@ -24,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 from torch.autograd.function import FunctionCtx, once_differentiable
 
@@ -46,6 +47,53 @@ def mish_derivative(z: torch.Tensor) -> torch.Tensor:
     n = (e + 2.0).mul_(e)
     inverse = (n + 2.0).reciprocal_()
     return (e + 1.0).mul_(e).mul_(z).mul_(inverse).mul_(4.0).add_(n).mul_(inverse)
+
+
+def _flat_chunks(flat: torch.Tensor) -> Iterator[slice]:
+    for start in range(0, flat.numel(), CHUNK_VALUES):
+        yield slice(start, start + CHUNK_VALUES)
+
+
+def _dense_format(x: torch.Tensor) -> torch.memory_format | None:
+    """The memory format in which ``x`` is dense (contiguous or channels-last), or None."""
+    if x.is_contiguous():
+        return torch.contiguous_format
+    if x.dim() in (4, 5) and x.is_contiguous(memory_format=_channels_last_format(x)):
+        return _channels_last_format(x)
+    return None
+
+
+class _Mish(torch.autograd.Function):
+    """Mish as one autograd node, forward and backward from one exponential each, chunk by chunk.
+    PyTorch's CPU ``mish`` / ``mish_backward`` evaluate exp, log1p and tanh (and a sigmoid) per
+    element, about 3× slower here."""
+
+    @staticmethod
+    def forward(ctx: FunctionCtx, x: torch.Tensor) -> torch.Tensor:
+        out = torch.empty_like(x)  # dense x: the same strides, so the flat views line up
+        source, target = flat_view(x), flat_view(out)
+        for part in _flat_chunks(source):
+            mish_(target[part].copy_(source[part]))
+        ctx.save_for_backward(x)
+        return out
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: FunctionCtx, grad: torch.Tensor) -> torch.Tensor:
+        (x,) = ctx.saved_tensors
+        grad = grad.contiguous(memory_format=_dense_format(x))
+        grad_x = torch.empty_like(x)
+        source, upstream, target = flat_view(x), flat_view(grad), flat_view(grad_x)
+        for part in _flat_chunks(source):
+            torch.mul(mish_derivative(source[part]), upstream[part], out=target[part])
+        return grad_x
+
+
+def mish(x: torch.Tensor) -> torch.Tensor:
+    """Differentiable Mish (the same function as ``F.mish``) on a dense tensor; ``F.mish`` otherwise."""
+    if _dense_format(x) is None:
+        return F.mish(x)
+    return _Mish.apply(x)
 
 
 def _activate_(z: torch.Tensor, kind: str) -> torch.Tensor:

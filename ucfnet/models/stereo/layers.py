@@ -8,7 +8,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ucfnet.models.ops.conv3d import Conv3d, UpConv3d
-from ucfnet.models.ops.norm_act import flat_view, fusable, mish_, norm_activation
+from ucfnet.models.ops.norm_act import flat_view, fusable, mish, mish_, norm_activation
 from ucfnet.models.ops.switch import fast_kernels_for
 
 ACTIVATIONS = ("relu", "mish")
@@ -56,8 +56,11 @@ class Activation(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.kind == "relu":
             return F.relu(x, inplace=self.inplace)
-        if self.inplace and fast_kernels_for(x) and not (torch.is_grad_enabled() and x.requires_grad):
-            return mish_inference_(x)
+        if fast_kernels_for(x):
+            if torch.is_grad_enabled() and x.requires_grad:
+                return mish(x)
+            if self.inplace:
+                return mish_inference_(x)
         return F.mish(x, inplace=self.inplace)
 
     def extra_repr(self) -> str:
