@@ -282,6 +282,25 @@ def test_batch_one_volumes_convolve_exactly_in_width_halves(width: int, stride: 
                                torch.autograd.grad((reference * grad).sum(), (x, weight)))
 
 
+@pytest.mark.parametrize("batch, bias", [(1, False), (2, True)])
+def test_pointwise_convolution_is_exact_and_keeps_gradients_channels_last(batch: int, bias: bool) -> None:
+    """A 1×1×1 convolution of a channels-last volume (a matrix product over its memory) equals
+    ``F.conv3d`` on values and gradients, and hands back a channels-last input gradient."""
+    torch.manual_seed(0)
+    x = torch.randn(batch, 6, 4, 5, 7).contiguous(memory_format=torch.channels_last_3d).requires_grad_()
+    weight = torch.randn(3, 6, 1, 1, 1, requires_grad=True)
+    b = torch.randn(3, requires_grad=True) if bias else None
+    ours = conv3d(x, weight, b, (1, 1, 1), (0, 0, 0))
+    reference = F.conv3d(x, weight, b, 1, 0)
+    torch.testing.assert_close(ours, reference)
+    assert ours.is_contiguous(memory_format=torch.channels_last_3d)
+    grad = torch.randn_like(ours)
+    leaves = (x, weight) + ((b,) if bias else ())
+    ours_grads = torch.autograd.grad((ours * grad).sum(), leaves)
+    torch.testing.assert_close(ours_grads, torch.autograd.grad((reference * grad).sum(), leaves), rtol=1e-5, atol=1e-4)
+    assert ours_grads[0].is_contiguous(memory_format=torch.channels_last_3d)
+
+
 def test_overfits_one_synthetic_pair() -> None:
     """A small network trained on one pair lowers its end-point error several-fold."""
     torch.manual_seed(0)

@@ -55,11 +55,27 @@ def _width_halves_conv(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor
     return torch.cat((out[:1], out[1:, ..., 2 * half - out_w :]), dim=-1)
 
 
+def _pointwise(x: torch.Tensor, weight: torch.Tensor, stride: Triple, padding: Triple, groups: int) -> bool:
+    """Whether the convolution is a 1×1×1, stride-1 channel mix of a channels-last volume."""
+    return (weight.shape[2:] == (1, 1, 1) and stride == (1, 1, 1) and padding == (0, 0, 0) and groups == 1
+            and x.is_contiguous(memory_format=torch.channels_last_3d))
+
+
+def _pointwise_conv(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+    """A 1×1×1 convolution of a channels-last volume as one matrix product over its (voxels, C)
+    memory. oneDNN's backward returns this input gradient in the contiguous layout, and every
+    channels-last consumer upstream then copies it back (seven such copies a pre-training step)."""
+    out = F.linear(x.permute(0, 2, 3, 4, 1), weight.flatten(1), bias)
+    return out.permute(0, 4, 1, 2, 3)
+
+
 def conv3d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride: Triple, padding: Triple,
            groups: int = 1) -> torch.Tensor:
     """``F.conv3d`` (zero padding, no dilation) on oneDNN wherever the input allows it."""
     if not onednn_ready(x):
         return F.conv3d(x, weight, bias, stride, padding, 1, groups)
+    if _pointwise(x, weight, stride, padding, groups):
+        return _pointwise_conv(x, weight, bias)
     if _backward_takes_slow_kernel(x, weight, groups) and x.shape[-1] + 2 * padding[2] > weight.shape[-1]:
         return _width_halves_conv(x, weight, bias, stride, padding)
     return torch.mkldnn_convolution(x, weight, bias, padding, stride, (1, 1, 1), groups)
