@@ -13,6 +13,7 @@ The epoch length stays ``len(pairs)`` in every mode, so a stage's step count doe
 from __future__ import annotations
 
 from collections.abc import Sequence
+
 import numpy as np
 
 from ucfnet.config import SAMPLINGS
@@ -48,6 +49,7 @@ def item_weights(sampling: str, pairs: Sequence[StereoPair]) -> np.ndarray | Non
     pixels = np.array([pair.height * pair.width for pair in pairs], dtype=np.float64)
     if sampling == "pixels":
         return pixels
-    datasets = [pair.dataset for pair in pairs]
-    totals = {name: sum(p for p, d in zip(pixels, datasets) if d == name) for name in set(datasets)}
-    return pixels / np.array([totals[name] for name in datasets])
+    totals: dict[str, float] = {}
+    for pair, count in zip(pairs, pixels):
+        totals[pair.dataset] = totals.get(pair.dataset, 0.0) + count
+    return pixels / np.array([totals[pair.dataset] for pair in pairs])

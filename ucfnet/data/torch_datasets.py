@@ -19,6 +19,7 @@ from ucfnet.data.pairs import StereoPair
 from ucfnet.data.sampling import item_weights, proportional_items
 from ucfnet.errors import DatasetError, InputFileError
 
+
 def to_chw(image: np.ndarray) -> torch.Tensor:
     """An (h, w, 3) image as a contiguous (3, h, w) tensor."""
     return torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))
