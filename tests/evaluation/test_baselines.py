@@ -84,6 +84,10 @@ def test_network_lrc_predicts_the_right_view_on_the_mirrored_pair():
     np.testing.assert_allclose(result.right_disparity, right_disp, atol=1e-5)
     keep = lrc_mask(result.discrepancy)
     assert not keep[occluded].any() and keep[:, FG_START:].all()
+    # A left view the caller already predicted is reused: only the mirrored pass runs.
+    reused = network_lrc(Checkpoint(stereo=EncodedStereo()), left, right, "cpu", left_disparity=left_disp + 1.0)
+    np.testing.assert_allclose(reused.disparity, left_disp + 1.0)
+    np.testing.assert_allclose(reused.right_disparity, right_disp, atol=1e-5)
 
 
 def _textured_pair(disparity: int) -> tuple[np.ndarray, np.ndarray]:

@@ -73,6 +73,9 @@ def test_predict_pair_returns_float32_maps_from_the_networks():
     np.testing.assert_allclose(prediction.sigma, left[..., 1] * 2, rtol=1e-6)
     np.testing.assert_allclose(prediction.area, left[..., 2], rtol=1e-6)
     assert predict_pair(Checkpoint(stereo=EncodedStereo()), left, _image(1)).area is None
+    without = predict_pair(checkpoint, left, _image(1), "cpu", with_area=False)
+    assert without.area is None
+    np.testing.assert_array_equal(without.disparity, prediction.disparity)
 
 
 def test_predict_pair_restores_training_mode():

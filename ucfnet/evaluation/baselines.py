@@ -16,16 +16,17 @@ from ucfnet.pseudo_labels.classical import LRCResult, flip_columns, lrc_discrepa
 
 
 def network_lrc(
-    checkpoint: Checkpoint, left: np.ndarray, right: np.ndarray, device: torch.device | str = "cpu"
+    checkpoint: Checkpoint, left: np.ndarray, right: np.ndarray, device: torch.device | str = "cpu",
+    left_disparity: np.ndarray | None = None,
 ) -> LRCResult:
-    """Image-level LRC of the checkpoint's stereo network (two forward passes)."""
-    left_view = predict_pair(checkpoint, left, right, device)
+    """Image-level LRC of the checkpoint's stereo network: two forward passes, or one when the
+    caller already has the left view's ``left_disparity`` from this checkpoint."""
+    if left_disparity is None:
+        left_disparity = predict_pair(checkpoint, left, right, device, with_area=False).disparity
     # Mirroring turns the right image into a "left" view whose matches lie to its right-hand side.
-    mirrored = predict_pair(checkpoint, flip_columns(right), flip_columns(left), device)
+    mirrored = predict_pair(checkpoint, flip_columns(right), flip_columns(left), device, with_area=False)
     right_disparity = flip_columns(mirrored.disparity)
-    return LRCResult(
-        left_view.disparity, right_disparity, lrc_discrepancy(left_view.disparity, right_disparity)
-    )
+    return LRCResult(left_disparity, right_disparity, lrc_discrepancy(left_disparity, right_disparity))
 
 
 

@@ -321,7 +321,8 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
                 if prediction.area is not None:
                     pool.add("u_area", prediction.area[valid])
                 if settings.lrc:
-                    pool.add("lrc", network_lrc(checkpoint, left, right, device).discrepancy[valid])
+                    lrc = network_lrc(checkpoint, left, right, device, left_disparity=prediction.disparity)
+                    pool.add("lrc", lrc.discrepancy[valid])
                 if teacher is not None:
                     sgbm = teacher.result(pair, left, right)
                     pool.sgbm_pred.append(sgbm.disparity[valid])
@@ -330,6 +331,8 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
             results[target][model_name] = evaluate_pairs(
                 checkpoint, pairs, device, specs[target], config.non_occluded, on_prediction,
                 exclude_beyond_max_disp=config.exclude_beyond_max_disp,
+                # U_area feeds the curves (ranked model) and the example figure (first model) only.
+                with_area=model_name in (ranked_model, model_names[0]),
             )
 
     curves = {target: pool.curves(steps) for target, pool in pools.items()}

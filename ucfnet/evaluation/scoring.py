@@ -178,13 +178,15 @@ def evaluate_pairs(
     on_prediction: PredictionHook | None = None,
     *,
     exclude_beyond_max_disp: bool = False,
+    with_area: bool = True,
 ) -> EvaluationResult:
     """Predict every pair with ``checkpoint`` and pool its errors against the ground truth.
 
     Every valid ground-truth pixel is scored, as the benchmarks' own protocols do; with
     ``exclude_beyond_max_disp`` ground truth at or beyond the network's ``max_disp`` is left out
     (errors on a subset, not comparable to published figures). ``on_prediction`` lets the caller
-    reuse each prediction (curves, figures).
+    reuse each prediction (curves, figures); ``with_area=False`` skips the area net where the
+    caller does not use U_area (the errors do not depend on it).
     """
     max_disp = _max_disp(checkpoint) if exclude_beyond_max_disp else None
     total = ErrorCounts()
@@ -200,7 +202,7 @@ def evaluate_pairs(
                 f"{left.shape[1]}x{left.shape[0]} (expected the same size)"
             )
         mask = non_occluded_mask(pair) if non_occluded else None
-        prediction = predict_pair(checkpoint, left, right, device)
+        prediction = predict_pair(checkpoint, left, right, device, with_area=with_area)
         counts = error_counts(prediction.disparity, gt, max_disp, mask)
         total = total.add(counts)
         rows.append({"pair_id": pair.pair_id, "left": str(pair.left), **counts.as_metrics()})

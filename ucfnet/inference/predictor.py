@@ -86,18 +86,20 @@ def predict_pair(
     device: torch.device | str = "cpu",
     *,
     names: tuple[str, str] = ("left image", "right image"),
+    with_area: bool = True,
 ) -> Prediction:
     """Predict disparity, σ and (when the checkpoint has an area net) the area-level uncertainty.
 
     ``left``/``right`` are float32 H×W×3 RGB in [0, 1]; ``names`` label them in error messages.
     The arithmetic is the process's prediction precision (:mod:`ucfnet.runtime.precision`).
+    ``with_area=False`` skips the area net (``area`` is None) where a caller does not use it.
     """
     if checkpoint.stereo is None:
         raise CheckpointError(f"checkpoint {checkpoint.path}: it holds no stereo network to predict with")
     left, right = np.asarray(left, dtype=np.float32), np.asarray(right, dtype=np.float32)
     _check_images(left, right, *names)
     device = _as_device(device)
-    stereo, area_net = checkpoint.stereo, checkpoint.area
+    stereo, area_net = checkpoint.stereo, checkpoint.area if with_area else None
     networks = [net for net in (stereo, area_net) if net is not None]
     # Callers may be mid-training (validation during adaptation): restore their modes afterwards.
     modes = [net.training for net in networks]
