@@ -327,15 +327,15 @@ def test_overfits_one_synthetic_pair() -> None:
 
 
 def test_inference_mish_equals_mish() -> None:
-    from ucfnet.models.stereo.layers import MISH_CHUNK, mish_inference_
+    from ucfnet.models.ops.norm_act import CHUNK_VALUES, mish_dense_
 
     generator = torch.Generator().manual_seed(4)
-    x = torch.randn(2, 5, 3, 70, MISH_CHUNK // 64, generator=generator) * 10.0
+    x = torch.randn(2, 5, 3, 70, CHUNK_VALUES // 32, generator=generator) * 10.0
     x[0, 0, 0, 0, :4] = torch.tensor([-200.0, -90.0, 25.0, 1e4])
     for tensor in (x, x.contiguous(memory_format=torch.channels_last_3d), x[:, :, 0]):
         expected = F.mish(tensor)
         copy = tensor.clone()
-        ours = mish_inference_(copy)
+        ours = mish_dense_(copy)
         torch.testing.assert_close(ours, expected, rtol=1e-6, atol=1e-6)
         assert ours.data_ptr() == copy.data_ptr() and ours.stride() == copy.stride()  # in place
 

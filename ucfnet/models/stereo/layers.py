@@ -8,7 +8,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ucfnet.models.ops.conv3d import Conv3d, UpConv3d
-from ucfnet.models.ops.norm_act import flat_view, fusable, mish, mish_, norm_activation
+from ucfnet.models.ops.norm_act import fusable, mish, mish_dense_, norm_activation
 from ucfnet.models.ops.switch import fast_kernels_for
 
 ACTIVATIONS = ("relu", "mish")
@@ -17,27 +17,6 @@ ACTIVATIONS = ("relu", "mish")
 def scale(channels: int, width: float, minimum: int = 1) -> int:
     """``channels`` scaled by ``width`` and rounded; exact at ``width=1.0``, never below ``minimum``."""
     return max(minimum, round(channels * width))
-
-
-# Elements per chunk of the inference Mish (1 MiB of float32): the chunk and its few temporaries
-# stay in cache, while the op count stays low — each op is a thread-pool round trip, which on a
-# CPU shared with other processes can stall for a scheduler time slice.
-MISH_CHUNK = 1 << 18
-
-
-def mish_inference_(x: torch.Tensor) -> torch.Tensor:
-    """In-place Mish for CPU inference, about 3× faster than ``F.mish`` (whose ``log1p`` is slow).
-
-    Uses the identity tanh(softplus(x)) = n / (n + 2) with n = eˣ(eˣ + 2) (``norm_act.mish_``) —
-    the same function, one ``exp`` instead of exp + log1p + tanh — evaluated chunk by chunk so the
-    few elementwise passes run in cache. Not differentiable: used only where no gradient is needed.
-    """
-    flat = flat_view(x)
-    if flat is None:
-        return F.mish(x, inplace=True)
-    for start in range(0, flat.numel(), MISH_CHUNK):
-        mish_(flat[start : start + MISH_CHUNK])
-    return x
 
 
 class Activation(nn.Module):
@@ -60,7 +39,7 @@ class Activation(nn.Module):
             if torch.is_grad_enabled() and x.requires_grad:
                 return mish(x)
             if self.inplace:
-                return mish_inference_(x)
+                return mish_dense_(x)
         return F.mish(x, inplace=self.inplace)
 
     def extra_repr(self) -> str:
