@@ -1,7 +1,8 @@
 """DVC stage `mono_train`: a monocular depth network trained on the final model's pseudo-labels alone.
 
 With ``mono.compare`` it also trains the same network, with the same schedule, on the ground truth
-and on the dense unfiltered predictions (the paper's comparison), all scored on held-out images.
+and on the dense unfiltered predictions (the paper's comparison), all scored on held-out images,
+beside a constant depth (the pseudo-labels' median) that every trained network has to beat.
 """
 
 from __future__ import annotations
@@ -12,7 +13,15 @@ from ucfnet.errors import DatasetError
 from ucfnet.io.checkpoints import load_checkpoint, save_checkpoint
 from ucfnet.io.jsonio import write_json
 from ucfnet.models.mono import MonoDepthNet
-from ucfnet.mono.experiment import SUPERVISIONS, evaluate_mono, focal_baseline_metres, write_supervision_sets
+from ucfnet.mono.experiment import (
+    CONSTANT,
+    SUPERVISIONS,
+    ConstantDepth,
+    evaluate_mono,
+    focal_baseline_metres,
+    median_label_depth,
+    write_supervision_sets,
+)
 from ucfnet.runtime.datasets import dataset_pairs
 from ucfnet.runtime.paths import FINAL_MODEL, METRICS, RUNS
 from ucfnet.runtime.stage import run_stage, start_stage
@@ -61,6 +70,11 @@ def main() -> None:
         name = "model.pt" if supervision == "pseudo_label" else f"model_{supervision}.pt"
         save_checkpoint(out_dir / name, stereo=None, mono=mono.cpu(), meta={"supervision": supervision})
         log.info("mono (%s): AbsRel %.3f, δ<1.25 %.3f", supervision, metrics["abs_rel"], metrics["a1"])
+    if labels["pseudo_label"]:
+        depth = median_label_depth(labels["pseudo_label"], focal_baseline)
+        metrics = evaluate_mono(ConstantDepth(depth), test_pairs, focal_baseline, ctx.device, mono_params.max_depth)
+        results[CONSTANT] = {**metrics, "depth": depth}
+        log.info("mono (%s %.2f m): AbsRel %.3f", CONSTANT, depth, metrics["abs_rel"])
     write_json(METRICS / "mono.json", results)
 
 

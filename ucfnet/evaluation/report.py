@@ -238,7 +238,8 @@ def mono_table(metrics: Mapping[str, Any]) -> Table:
         "Monocular depth (trained on pseudo-labels)",
         ["Model", *(label for _, label in MONO_METRICS)],
         [[name, *(values.get(key) for key, _ in MONO_METRICS)] for name, values in named],
-        "AbsRel, SqRel, RMSE, RMSE log: lower is better; δ thresholds: higher is better.",
+        "AbsRel, SqRel, RMSE, RMSE log: lower is better; δ thresholds: higher is better. constant: the "
+        "pseudo-labels' median depth at every pixel, the reference a trained network has to beat.",
     )
 
 

@@ -7,6 +7,10 @@ Supervision sets for the comparison (same schedule for each, evaluated on held-o
 * ``ground_truth`` — the target's ground-truth disparity (the supervised reference);
 * ``dense`` — the final model's dense, unfiltered predictions (what filtering is for).
 
+Beside them, ``constant`` predicts one depth everywhere, the median of the pseudo-labels' depths
+(no ground truth used): the reference a trained network has to beat before any comparison of its
+supervisions means anything.
+
 Disparity becomes depth by ``f·B / d`` with each pair's calibration (metres).
 """
 
@@ -35,6 +39,7 @@ from ucfnet.pseudo_labels.filters import label_from_prediction, sgbm_for
 PathLike = str | os.PathLike[str]
 
 SUPERVISIONS = ("pseudo_label", "ground_truth", "dense")
+CONSTANT = "constant"
 
 _MILLIMETRES_PER_METRE = 1000.0
 
@@ -85,6 +90,28 @@ def write_supervision_sets(
                 write_kitti_disparity(tmp / "pseudo_label" / stem, label)
                 paths["pseudo_label"][pair.pair_id] = out_dir / "pseudo_label" / stem
     return paths
+
+
+class ConstantDepth(nn.Module):
+    """A depth "network" that predicts ``depth`` metres at every pixel."""
+
+    def __init__(self, depth: float) -> None:
+        super().__init__()
+        self.depth = float(depth)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return image.new_full((image.shape[0], *image.shape[-2:]), self.depth)
+
+
+def median_label_depth(label_paths: Mapping[str, Path], focal_baseline: Mapping[str, float]) -> float:
+    """The median depth (f·B / d) over every labelled pixel (d > 0) of the given disparity label files."""
+    depths = []
+    for pair_id, path in label_paths.items():
+        disparity = read_disparity(path)
+        depths.append(focal_baseline[pair_id] / disparity[disparity > 0])
+    if not depths or not sum(d.size for d in depths):
+        raise DatasetError("monocular constant reference: no labelled pixel in the pseudo-labels")
+    return float(np.median(np.concatenate(depths)))
 
 
 @torch.inference_mode()
