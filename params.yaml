@@ -63,7 +63,8 @@ area_net:
   dataset: synthetic-source
   crop: [128, 256]
   batch_size: 2
-  epochs: 2             # paper 15, lr halved at 10/15, 12/15, 14/15 of the run
+  epochs: 6             # paper 15, lr halved at 10/15, 12/15, 14/15 of the run; 6 against 2 lowered U_area's
+                        # AUC in every seed on all three targets (docs/results.md)
   lr: 0.001
   milestones: [0.6667, 0.8, 0.9333]
   delta: 1.0
