@@ -35,7 +35,7 @@ log = logging.getLogger("ucfnet.stages.mono_train")
 def main() -> None:
     ctx = start_stage("mono_train", trains=True)
     params, mono_params = ctx.params, ctx.params.mono
-    final_round = params.rounds[params.final_round]
+    method, threshold = mono_params.label_source(params.rounds[params.final_round])
     pairs = dataset_pairs(mono_params.dataset)
     train_pairs = [pair for pair in pairs if pair.split != "test"]
     test_pairs = [pair for pair in pairs if pair.split == "test"]
@@ -44,7 +44,7 @@ def main() -> None:
     out_dir = RUNS / "mono"
     labels = write_supervision_sets(
         load_checkpoint(FINAL_MODEL, ctx.device), train_pairs, out_dir / "supervision",
-        method=final_round.filter, threshold=final_round.threshold, device=ctx.device, sgbm=params.sgbm,
+        method=method, threshold=threshold, device=ctx.device, sgbm=params.sgbm,
     )
     focal_baseline = focal_baseline_metres(pairs)
     supervisions = SUPERVISIONS if mono_params.compare else SUPERVISIONS[:1]

@@ -146,3 +146,19 @@ def test_paper_schedule_halves_the_lr_in_the_mish_phase_only() -> None:
     schedule = PretrainSchedule.from_params(paper, n_items=16, refinement=True)  # one step an epoch
     assert (schedule.relu_steps, schedule.mish_steps) == (20, 15)
     assert milestone_steps(schedule.mish_steps, schedule.mish_milestones) == [10, 12, 14]
+
+
+def test_mono_labels_default_to_the_final_round_and_take_a_filter_with_its_threshold(default_params: dict) -> None:
+    params = parse_params(default_params)
+    final = params.rounds[params.final_round]
+    assert params.mono.label_source(final) == (final.filter, final.threshold)
+    data = _mutated(_mutated(default_params, "mono.filter", "sgbm_area"), "mono.threshold", 0.2)
+    assert parse_params(data).mono.label_source(final) == ("sgbm_area", 0.2)
+    with pytest.raises(ConfigError, match="go together"):
+        parse_params(_mutated(default_params, "mono.filter", "area"))
+    with pytest.raises(ConfigError, match="go together"):
+        parse_params(_mutated(default_params, "mono.threshold", 0.2))
+    with pytest.raises(ConfigError, match="area threshold"):
+        parse_params(_mutated(data, "mono.threshold", 1.5))
+    with pytest.raises(ConfigError, match=r"mono\.filter"):
+        parse_params(_mutated(data, "mono.filter", "median"))

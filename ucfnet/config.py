@@ -163,6 +163,11 @@ Sampling = Literal["pair", "pixels", "dataset"]
 SAMPLINGS: tuple[str, ...] = get_args(Sampling)
 
 
+def _check_threshold(label_filter: str, threshold: float) -> None:
+    if label_filter in ("area", "sgbm_area") and not threshold < 1:
+        raise ValueError(f"an area threshold must lie in (0, 1) (got {threshold})")
+
+
 class RoundParams(Section):
     predict_model: str  # predicts this round's pseudo-labels
     init_model: str  # the weights this round's training starts from (paper: the pre-trained model)
@@ -180,8 +185,7 @@ class RoundParams(Section):
 
     @model_validator(mode="after")
     def _threshold_range(self) -> RoundParams:
-        if self.filter in ("area", "sgbm_area") and not self.threshold < 1:
-            raise ValueError(f"an area threshold must lie in (0, 1) (got {self.threshold})")
+        _check_threshold(self.filter, self.threshold)
         if self.epochs + self.refine_epochs + self.area_epochs == 0:
             raise ValueError("epochs + refine_epochs + area_epochs must be positive")
         return self
@@ -202,6 +206,23 @@ class MonoParams(Section):
     lr: PositiveFloat = 1e-4
     silog_lambda: Annotated[float, Field(ge=0, le=1)] = 0.85
     compare: bool = True
+    filter: Filter | None = None  # the pseudo-labels' filter; null = the final round's (the paper's reading)
+    threshold: PositiveFloat | None = None  # with ``filter``; null with it
+
+    @model_validator(mode="after")
+    def _filter_with_threshold(self) -> MonoParams:
+        if (self.filter is None) != (self.threshold is None):
+            raise ValueError("mono.filter and mono.threshold go together: both set, or both null (the final "
+                             f"round's labels); got filter {self.filter!r}, threshold {self.threshold!r}")
+        if self.filter is not None:
+            _check_threshold(self.filter, self.threshold)
+        return self
+
+    def label_source(self, final_round: RoundParams) -> tuple[str, float]:
+        """(filter, threshold) of the pseudo-labels mono trains on."""
+        if self.filter is None:
+            return final_round.filter, final_round.threshold
+        return self.filter, self.threshold
 
 
 class SgbmParams(Section):
