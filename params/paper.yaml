@@ -119,6 +119,8 @@ mono:
   lr: 0.0001
   silog_lambda: 0.85
   compare: true         # also train on ground truth and on dense predictions (the paper's comparison)
+  filter: null          # the final round's labels, as the paper trains its monocular networks
+  threshold: null
 
 evaluate:
   targets: [synthetic-target, middlebury-motorcycle, synthetic-holdout]
