@@ -1,10 +1,11 @@
-# Embedded default profile: the whole `dvc repro` takes 50–60 min on a 2-core AVX2 CPU
-# (52 min with one thread, beside two other runs, on 2026-12-17; docs/results.md).
+# Embedded default profile: the whole `dvc repro` takes about 42 min alone on a 2-core AVX2 CPU
+# at two threads, about 52 min at one thread beside another run (2026-12-17; docs/results.md).
 # The paper's settings are in params/paper.yaml (see the README to switch).
 common:
   device: auto          # auto (CUDA when available, else CPU), cpu, or cuda:N
   seed: 0
-  num_threads: 2        # torch intra-op threads on CPU (0 = torch's default); untracked by DVC: speed, not method
+  num_threads: 2        # torch intra-op threads on CPU (0 = torch's default); untracked by DVC: speed, not method,
+                        # though it changes float rounding (a run reproduces at its own count); 1 beside other work
   mixed_precision: false  # autocast on CUDA only
   max_pixels: 16000000  # an image above this many pixels is refused from its header (ingest quarantines it)
 
