@@ -24,7 +24,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from ucfnet.config import PretrainParams, load_params
+from ucfnet.config import load_params
 from ucfnet.models.ops import conv3d as conv3d_module
 from ucfnet.models.stereo import layers
 from ucfnet.models.stereo.network import UCFNet
@@ -47,7 +47,7 @@ def _step_timer(activation: str) -> Callable[[], float]:
     torch.manual_seed(0)
     model = UCFNet(max_disp=params.model.max_disp, width=params.model.width, activation=activation).train()
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
-    loss_fn = stage_loss(PretrainParams().loss_weights, params.model.max_disp)
+    loss_fn = stage_loss(params.pretrain.loss_weights, params.model.max_disp)
     left = torch.rand(batch, 3, height, width)
     sample = {"left": left, "right": torch.roll(left, -8, -1), "disparity": torch.full((batch, height, width), 8.0)}
 

@@ -14,14 +14,13 @@ from ucfnet.io.checkpoints import load_checkpoint, save_checkpoint
 from ucfnet.io.jsonio import write_json
 from ucfnet.models.mono import MonoDepthNet
 from ucfnet.mono.experiment import (
-    CONSTANT,
-    SUPERVISIONS,
     ConstantDepth,
     evaluate_mono,
     focal_baseline_metres,
     median_label_depth,
     write_supervision_sets,
 )
+from ucfnet.mono.kinds import CONSTANT, SUPERVISIONS
 from ucfnet.runtime.datasets import dataset_pairs
 from ucfnet.runtime.paths import FINAL_MODEL, METRICS, RUNS
 from ucfnet.runtime.stage import run_stage, start_stage

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ucfnet.errors import InputFileError
-from ucfnet.mono.experiment import CONSTANT
+from ucfnet.mono.kinds import CONSTANT
 
 SEED_KEY = "common.seed"
 NOT_A_VARIANT = frozenset({SEED_KEY, "common.num_threads"})  # runs of one method differ in these

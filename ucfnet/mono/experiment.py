@@ -38,8 +38,6 @@ from ucfnet.pseudo_labels.filters import label_from_prediction, sgbm_for
 
 PathLike = str | os.PathLike[str]
 
-SUPERVISIONS = ("pseudo_label", "ground_truth", "dense")
-CONSTANT = "constant"
 
 _MILLIMETRES_PER_METRE = 1000.0
 
@@ -107,8 +105,8 @@ def median_label_depth(label_paths: Mapping[str, Path], focal_baseline: Mapping[
     """The median depth (f·B / d) over every labelled pixel (d > 0) of the given disparity label files."""
     depths = []
     for pair_id, path in label_paths.items():
-        disparity = read_disparity(path)
-        depths.append(focal_baseline[pair_id] / disparity[disparity > 0])
+        depth = disparity_to_depth(read_disparity(path), focal_baseline[pair_id], 1.0)
+        depths.append(depth[depth > 0])
     if not depths or not sum(d.size for d in depths):
         raise DatasetError("monocular constant reference: no labelled pixel in the pseudo-labels")
     return float(np.median(np.concatenate(depths)))
