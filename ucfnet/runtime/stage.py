@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -58,8 +59,17 @@ def start_stage(name: str, params_path: str | Path = "params.yaml", trains: bool
     return StageContext(name=name, params=params, device=device)
 
 
+def _exit_on_sigterm(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
 def run_stage(main: Callable[[], None]) -> None:
-    """Run a stage's ``main``; a user-caused error becomes one line on stderr and exit code 2."""
+    """Run a stage's ``main``; a user-caused error becomes one line on stderr and exit code 2.
+
+    SIGTERM (``kill``, a stopped ``dvc repro``, a cancelled Prefect run) becomes ``SystemExit``, so
+    every ``finally`` runs: the atomic writers remove their temporary folders and the outputs already
+    there stay as they were (Python's default handler exits without unwinding)."""
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
         main()
     except UCFNetError as exc:
