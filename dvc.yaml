@@ -197,7 +197,11 @@ stages:
       - common.seed
       - common.mixed_precision
       - common.max_pixels
-      - model
+      - model.max_disp            # not model.pixel_uncertainty: a read-out, set by area_net
+      - model.width
+      - model.cascade_planes
+      - model.refinement
+      - model.kernels
       - pretrain
       - prepare.source            # pretrain.scenes generated: the domain its fresh scenes come from
     outs:
@@ -247,6 +251,7 @@ stages:
       - common.seed
       - common.mixed_precision
       - common.max_pixels
+      - model.pixel_uncertainty
       - area_model
       - area_net
     outs:

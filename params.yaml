@@ -39,6 +39,9 @@ model:
   cascade_planes: [16, 12]
   refinement: true
   kernels: fast         # fast = ucfnet/models/ops CPU kernels on CPU float32; reference = stock PyTorch ops
+  pixel_uncertainty: cascade  # the σ the filters and the area net use: the three stages' summed (not the
+                              # paper's; its AUC below LRC's on 3 targets x 3 seeds, docs/results.md); paper:
+                              # final_stage
 
 area_model:
   width: 0.25           # paper: 1.0 (ResNet-34)

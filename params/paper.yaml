@@ -40,6 +40,7 @@ model:
   cascade_planes: [16, 12]
   refinement: true
   kernels: fast         # fast = ucfnet/models/ops CPU kernels on CPU float32; reference = stock PyTorch ops
+  pixel_uncertainty: final_stage  # the 1/2 stage's σ: this project's reading of the paper's √U (Eq. 7)
 
 area_model:
   width: 1.0

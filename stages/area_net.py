@@ -21,11 +21,12 @@ def main() -> None:
     params, area_params = ctx.params, ctx.params.area_net
     pairs = dataset_pairs(area_params.dataset, "source")
     stereo = load_checkpoint(PRETRAINED_MODEL).stereo
+    stereo.set_pixel_uncertainty(params.model.pixel_uncertainty)
     area = AreaUncertaintyNet(width=params.area_model.width, disparity_scale=float(stereo.config["max_disp"]))
     schedule = AreaSchedule.from_params(area_params, len(pairs))
     out_dir = RUNS / "area_net"
     resume = resume_path(out_dir, params_hash(area_params), params_hash(params.area_model),
-                         file_checksum(PRETRAINED_MODEL), params.common.seed)
+                         params.model.pixel_uncertainty, file_checksum(PRETRAINED_MODEL), params.common.seed)
     result = train_area_net(
         stereo, area, stereo_dataset(pairs, area_params.crop, augment=True, seed=params.common.seed), schedule,
         LoopOptions.from_params(params.common, area_params.batch_size, area_params.checkpoint_every),

@@ -91,6 +91,10 @@ class ModelParams(Section):
     refinement: bool = True
     #: fast = the CPU kernels of ucfnet/models/ops where they apply (CPU float32); reference = stock PyTorch ops
     kernels: Literal["fast", "reference"] = "fast"
+    #: the σ read-out the filters and the area net use (ucfnet.models.stereo.uncertainty): final_stage =
+    #: the 1/2 stage's (this project's reading of the paper), cascade = the three stages' σ summed.
+    #: Applied by the area_net stage to the pre-trained network, so changing it re-runs area_net onward
+    pixel_uncertainty: Literal["final_stage", "cascade"] = "final_stage"
 
     @field_validator("max_disp")
     @classmethod

@@ -221,11 +221,14 @@ def test_run_evaluation_writes_metrics_plots_figures_and_report(middlebury: str,
     assert metrics == json.loads(json.dumps(summary["metrics"]))
 
     curves = pd.read_csv(out / "plots" / "sparsification_mb.csv")
-    assert list(curves.columns) == ["fraction_removed", "u_pixel", "u_area", "lrc", "sgbm_lrc", "oracle"]
+    assert list(curves.columns) == ["fraction_removed", "u_pixel", "u_pixel_final_stage", "u_pixel_cascade",
+                                    "u_area", "lrc", "sgbm_lrc", "oracle"]
+    # u_pixel is the checkpoint's read-out (final_stage), so only the other read-out has a column of its own
+    assert curves["u_pixel_final_stage"].isna().all() and curves["u_pixel_cascade"].notna().all()
     assert len(curves) == 20 and curves["fraction_removed"].iloc[1] == pytest.approx(0.05)
     aucs = json.loads((out / "sparsification.json").read_text())["mb"]
     # The oracle ranks by the true error, so no uncertainty can beat it.
-    for source in ("U_pixel", "U_area", "LRC"):
+    for source in ("U_pixel", "U_pixel (cascade)", "U_area", "LRC"):
         assert aucs["oracle"] <= aucs[source] + 1e-9
     rounds = pd.read_csv(out / "plots" / "rounds.csv")
     assert list(rounds["model"]) == ["pretrained", "round r1"] and list(rounds["round_index"]) == [0, 1]

@@ -23,6 +23,7 @@ from ucfnet.models.ops.cost_volume import (
 from ucfnet.models.stereo.cascade import CascadeStage, uniform_hypotheses
 from ucfnet.models.stereo.layers import Activation, conv_bn, conv_bn_3d, deconv_bn_3d
 from ucfnet.models.stereo.network import StereoNetworkError, UCFNet
+from ucfnet.models.stereo.uncertainty import PIXEL_UNCERTAINTIES
 
 SMALL = {"max_disp": 64, "width": 0.125}
 
@@ -52,7 +53,8 @@ def test_output_shapes_at_odd_size() -> None:
     left, right = torch.rand(2, 3, 250, 371), torch.rand(2, 3, 250, 371)
     with torch.no_grad():
         out = model(left, right)
-    assert set(out) == {"disparity", "disparity_unrefined", "uncertainty"}
+    assert set(out) == {"disparity", "disparity_unrefined", "uncertainty", "uncertainties"}
+    assert set(out["uncertainties"]) == set(PIXEL_UNCERTAINTIES)
     for key in ("disparity", "disparity_unrefined", "uncertainty"):
         assert out[key].shape == (2, 250, 371)
         assert torch.isfinite(out[key]).all()
@@ -121,6 +123,7 @@ def test_config_is_json_and_rebuilds_the_network(tmp_path) -> None:
     model = UCFNet(max_disp=64, width=0.125, activation="relu", cascade_planes=(8, 4), refinement=True).eval()
     assert json.loads(json.dumps(model.config)) == {
         "max_disp": 64, "width": 0.125, "activation": "relu", "cascade_planes": [8, 4], "refinement": True,
+        "pixel_uncertainty": "final_stage",
     }
     path = save_checkpoint(tmp_path / "model.pt", stereo=model)
     # the same weights give the same bytes (DVC hashes them), whatever the file is called
@@ -132,10 +135,47 @@ def test_config_is_json_and_rebuilds_the_network(tmp_path) -> None:
         torch.testing.assert_close(restored(left, right)["disparity"], model(left, right)["disparity"])
 
 
+def test_pixel_uncertainty_read_outs(tmp_path) -> None:
+    """cascade = the three stages' σ, each upsampled to full-resolution pixels, summed; the read-out
+    picks the "uncertainty" output only (disparity and weights untouched) and travels in the checkpoint;
+    a checkpoint written before the option existed rebuilds with final_stage."""
+    torch.manual_seed(0)
+    model = UCFNet(**SMALL).eval()
+    captured = {}
+    model.stage2.register_forward_pre_hook(lambda module, args: captured.__setitem__(8, args[3]))
+    model.stage1.register_forward_pre_hook(lambda module, args: captured.__setitem__(4, args[3]))
+    model.stage1.register_forward_hook(lambda module, args, out: captured.__setitem__(2, out[1]))
+    left, right = torch.rand(1, 3, 40, 70), torch.rand(1, 3, 40, 70)  # padded to 64 x 96: crop top, right
+
+    def full_resolution(factor: int) -> torch.Tensor:
+        up = F.interpolate(captured[factor].sqrt()[:, None], scale_factor=factor, mode="bilinear")[:, 0] * factor
+        return up[:, up.shape[1] - 40:, :70]
+
+    with torch.no_grad():
+        final = model(left, right)
+        expected = {factor: full_resolution(factor) for factor in (2, 4, 8)}
+        model.set_pixel_uncertainty("cascade")
+        cascade = model(left, right)
+    torch.testing.assert_close(final["uncertainty"], expected[2])
+    torch.testing.assert_close(cascade["uncertainty"], expected[2] + expected[4] + expected[8])
+    assert (cascade["uncertainty"] >= final["uncertainty"]).all()
+    assert torch.equal(cascade["disparity"], final["disparity"])
+    for out in (final, cascade):
+        torch.testing.assert_close(out["uncertainties"]["cascade"], cascade["uncertainty"])
+        torch.testing.assert_close(out["uncertainties"]["final_stage"], final["uncertainty"])
+    restored = load_checkpoint(save_checkpoint(tmp_path / "model.pt", stereo=model)).stereo
+    assert restored.config["pixel_uncertainty"] == "cascade"
+    legacy = {key: value for key, value in model.config.items() if key != "pixel_uncertainty"}
+    assert UCFNet(**legacy).config["pixel_uncertainty"] == "final_stage"
+    with pytest.raises(StereoNetworkError, match="pixel_uncertainty"):
+        model.set_pixel_uncertainty("max")
+
+
 @pytest.mark.parametrize(
     "kwargs",
     [{"max_disp": 100}, {"max_disp": 0}, {"max_disp": -32}, {"max_disp": "256"}, {"width": 0},
-     {"activation": "tanh"}, {"cascade_planes": (16,)}, {"cascade_planes": (10, 12)}],
+     {"activation": "tanh"}, {"cascade_planes": (16,)}, {"cascade_planes": (10, 12)},
+     {"pixel_uncertainty": "max"}],
 )
 def test_bad_constructor_arguments(kwargs: dict) -> None:
     with pytest.raises(StereoNetworkError) as info:

@@ -17,6 +17,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from ucfnet.io.checkpoints import load_checkpoint
+
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ROOT / "tests" / "fixtures" / "params_tiny.yaml"
 
@@ -182,6 +184,25 @@ def test_threshold_change_reruns_round_two_onward(project: Path, first_repro: su
     # validate checks every edit; its output is unchanged, so only the stages reading the key re-run
     assert ran_stages(result.stdout) == {"validate", "filter@r2", "adapt@r2", "iterate", "mono_train", "evaluate"}
     run(["git", "checkout", "--", "params.yaml", "dvc.lock"], project)
+    run(["dvc", "checkout", "-q"], project, check=False)
+
+
+def test_pixel_uncertainty_change_reruns_area_net_onward(
+    project: Path, first_repro: subprocess.CompletedProcess[str]
+) -> None:
+    """The σ read-out is applied by area_net, so the 20-step pre-training is kept; the new area-net
+    checkpoint carries the read-out to every round."""
+    params = yaml.safe_load((project / "params.yaml").read_text())
+    assert params["model"]["pixel_uncertainty"] == "cascade"
+    assert load_checkpoint(project / "runs/area_net/model.pt").stereo.config["pixel_uncertainty"] == "cascade"
+    params["model"]["pixel_uncertainty"] = "final_stage"
+    (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    result = run(["dvc", "repro"], project)
+    assert ran_stages(result.stdout) == ALL_STAGES - {"prepare", "source_manifests", "target_manifests", "pretrain"}
+    for model in ("runs/area_net/model.pt", "runs/iterate/model.pt"):
+        assert load_checkpoint(project / model).stereo.config["pixel_uncertainty"] == "final_stage", model
+    # every git-tracked output too, from HEAD (autostage put the new dvc.lock and metrics in the index)
+    run(["git", "checkout", "HEAD", "--", "."], project)
     run(["dvc", "checkout", "-q"], project, check=False)
 
 

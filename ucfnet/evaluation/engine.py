@@ -318,6 +318,9 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
                 pool.gt.append(gt[valid])
                 pool.pred.append(prediction.disparity[valid])
                 pool.add("u_pixel", prediction.sigma[valid])
+                for readout, sigma in prediction.sigmas.items():
+                    if readout != checkpoint.stereo.config.get("pixel_uncertainty"):
+                        pool.add(f"u_pixel_{readout}", sigma[valid])
                 if prediction.area is not None:
                     pool.add("u_area", prediction.area[valid])
                 if settings.lrc:

@@ -8,9 +8,13 @@ from pathlib import Path
 
 from ucfnet.errors import ConfigError
 
-#: sparsification sources: column key in the plots CSV → label in tables and legends
+#: sparsification sources: column key in the plots CSV → label in tables and legends. U_pixel is the
+#: model's configured σ read-out (what its filters and area net use); ``u_pixel_<read-out>`` the others
+#: (ucfnet.models.stereo.uncertainty.PIXEL_UNCERTAINTIES), side by side
 SOURCE_LABELS = {
     "u_pixel": "U_pixel",
+    "u_pixel_final_stage": "U_pixel (final_stage)",
+    "u_pixel_cascade": "U_pixel (cascade)",
     "u_area": "U_area",
     "lrc": "LRC",
     "sgbm_lrc": "SGBM+LRC",

@@ -39,7 +39,8 @@ MONO_METRICS = (
 )
 
 #: uncertainty sources of the sparsification comparison, in the order the paper ranks them
-SPARSIFICATION_SOURCES = ("U_area", "U_pixel", "LRC", "SGBM+LRC", "oracle")
+SPARSIFICATION_SOURCES = ("U_area", "U_pixel", "U_pixel (final_stage)", "U_pixel (cascade)", "LRC", "SGBM+LRC",
+                          "oracle")
 
 MISSING = "–"
 
@@ -211,7 +212,8 @@ def sparsification_table(aucs: Mapping[str, Mapping[str, float]]) -> Table:
         ["Target", *(f"AUC {s}" for s in sources), "U_area < U_pixel < LRC"],
         [[target, *(per.get(s) for s in sources), auc_ordering_holds(per)] for target, per in aucs.items()],
         "Area under the D1_all-vs-removed-fraction curve when the most uncertain pixels are removed "
-        "first (lower is better); the oracle removes the largest true errors first.",
+        "first (lower is better); the oracle removes the largest true errors first. U_pixel is the model's σ "
+        "read-out (model.pixel_uncertainty), the one its filters and area net use; U_pixel (…) is the other.",
     )
 
 

@@ -125,7 +125,8 @@ def predict_pair(
     def host(tensor: torch.Tensor) -> np.ndarray:
         return tensor[0].float().cpu().numpy().astype(np.float32)
 
-    return Prediction(disparity=host(disparity), sigma=host(sigma), area=None if area is None else host(area))
+    return Prediction(disparity=host(disparity), sigma=host(sigma), area=None if area is None else host(area),
+                      sigmas={name: host(tensor) for name, tensor in output.get("uncertainties", {}).items()})
 
 
 def predict_pairs(

@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +56,9 @@ class Prediction:
     disparity: np.ndarray
     sigma: np.ndarray
     area: np.ndarray | None = None
+    #: every σ read-out of the network by name (``sigma`` is the configured one); a live prediction's
+    #: only: a store keeps ``sigma`` alone
+    sigmas: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -2,9 +2,10 @@
 
 Each keeps a pixel when a confidence test passes; ``threshold`` is the filter's one knob:
 
-* ``pixel``: σ = √U_pixel < t (paper best t = 0.9). σ is √U of the last cascade stage (the 1/2
-  resolution stage), upsampled and scaled to full-resolution pixels, so t = 0.9 means a spread of
-  0.9 px at input resolution;
+* ``pixel``: σ < t (paper best t = 0.9), σ the prediction's read-out in full-resolution pixels
+  (:mod:`ucfnet.models.stereo.uncertainty`): with ``final_stage`` √U of the last cascade stage (the
+  1/2 resolution stage), so t = 0.9 means a spread of 0.9 px at input resolution; with ``cascade``
+  the three stages' spreads summed;
 * ``area``: U_area < t (paper best t = 0.2);
 * ``sgbm``: OpenCV SGBM's own disparity where its left-right check agrees within t px (the proxy
   labels of Tonioni et al. 2017 / Poggi et al. 2021, not the paper's method);

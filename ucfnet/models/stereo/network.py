@@ -18,7 +18,7 @@ from ucfnet.models.stereo.cascade import CascadeStage, upsample2
 from ucfnet.models.stereo.extractor import PyramidFeatures
 from ucfnet.models.stereo.layers import ACTIVATIONS, Activation, init_weights, scale
 from ucfnet.models.stereo.refinement import AttentionRefinement
-from ucfnet.models.stereo.uncertainty import soft_argmin_and_uncertainty
+from ucfnet.models.stereo.uncertainty import PIXEL_UNCERTAINTIES, soft_argmin_and_uncertainty
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -62,6 +62,9 @@ class UCFNet(nn.Module):
         activation: ``"relu"`` or ``"mish"``; switchable later with :meth:`set_activation`.
         cascade_planes: hypothesis planes of the 1/4 and 1/2 cascade stages (paper: 16, 12).
         refinement: whether the attention-based refinement module exists.
+        pixel_uncertainty: which σ read-out is the ``"uncertainty"`` output (the pseudo-label filters'
+            and the area net's input): ``"final_stage"`` or ``"cascade"``
+            (:mod:`ucfnet.models.stereo.uncertainty`); :meth:`set_pixel_uncertainty` changes it.
     """
 
     def __init__(
@@ -71,6 +74,7 @@ class UCFNet(nn.Module):
         activation: str = "mish",
         cascade_planes: Sequence[int] = (16, 12),
         refinement: bool = True,
+        pixel_uncertainty: str = "final_stage",
     ) -> None:
         super().__init__()
         planes_quarter, planes_half = _check_arguments(max_disp, width, activation, cascade_planes)
@@ -82,6 +86,7 @@ class UCFNet(nn.Module):
             "cascade_planes": [planes_quarter, planes_half],
             "refinement": bool(refinement),
         }
+        self.set_pixel_uncertainty(pixel_uncertainty)
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
@@ -116,6 +121,13 @@ class UCFNet(nn.Module):
                 module.kind = kind
         self.config["activation"] = kind
 
+    def set_pixel_uncertainty(self, kind: str) -> None:
+        """Pick the σ read-out that ``forward`` returns as ``"uncertainty"`` (weights untouched; ``config``
+        follows, so a checkpoint rebuilds with it)."""
+        if kind not in PIXEL_UNCERTAINTIES:
+            raise StereoNetworkError(f"pixel_uncertainty must be one of {PIXEL_UNCERTAINTIES}, got {kind!r}")
+        self.config["pixel_uncertainty"] = kind
+
     def refinement_parameters(self) -> Iterator[nn.Parameter]:
         """Parameters of the attention refinement module (none when it is absent)."""
         if self.refinement is not None:
@@ -141,7 +153,8 @@ class UCFNet(nn.Module):
             )
 
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> dict[str, Any]:
-        """Disparity, its uncertainty σ and (in training) every stage's output, at input resolution."""
+        """Disparity, its uncertainty σ (the configured read-out; every read-out under
+        ``"uncertainties"``) and (in training) every stage's output, at input resolution."""
         self._check_inputs(left, right)
         batch, _, height, width = left.shape
         pad_top, pad_right = -height % PAD_MULTIPLE, -width % PAD_MULTIPLE
@@ -172,12 +185,16 @@ class UCFNet(nn.Module):
 
         unrefined = crop(_upsample_disparity(disparity1, 2))
         # σ is a read-out for pseudo-labels, not trained through (√ has an infinite slope at 0).
-        sigma = crop(upsample2(uncertainty1.detach().sqrt()) * 2.0)
+        final_stage = crop(upsample2(uncertainty1.detach().sqrt()) * 2.0)
+        quarter = crop(_upsample_disparity(uncertainty2.detach().sqrt(), 4))
+        eighth = crop(_upsample_disparity(uncertainty3.detach().sqrt(), 8))
+        sigmas = {"final_stage": final_stage, "cascade": final_stage + quarter + eighth}
         refined = self.refinement(unrefined) if self.refinement is not None else None
         outputs: dict[str, Any] = {
             "disparity": refined if refined is not None else unrefined,
             "disparity_unrefined": unrefined,
-            "uncertainty": sigma,
+            "uncertainty": sigmas[self.config["pixel_uncertainty"]],
+            "uncertainties": sigmas,
         }
         if self.training:
             stages = {
