@@ -255,6 +255,15 @@ def test_run_evaluation_writes_metrics_plots_figures_and_report(middlebury: str,
     cells = [c.strip() for c in label_row.split("|")[1:-1]]
     assert cells[1] == "pixel" and float(cells[5]) == pytest.approx(100.0) and float(cells[6]) == pytest.approx(100.0)
     assert float(cells[3]) == pytest.approx(metrics["mb"]["pretrained"]["d1_all"], abs=0.01)
+    # The threshold grid: the configured read-out (final_stage) on the paper's t, the cascade sum on its own.
+    grid = report.split("## Pseudo-label threshold grid (pretrained)\n", 1)[1].split("\n## ", 1)[0]
+    grid_rows = [[c.strip() for c in line.split("|")[1:-1]] for line in grid.splitlines() if line.startswith("|")][2:]
+    thresholds = {}
+    for row in grid_rows:
+        thresholds.setdefault(row[1], []).append(float(row[2]))
+    assert thresholds["pixel"] == [0.7, 0.8, 0.9, 1.0]
+    assert thresholds["pixel (cascade)"] == [2.0, 3.0, 4.0, 5.0, 6.0]
+    assert list(thresholds) == ["pixel", "pixel (cascade)", "area", "sgbm", "sgbm_area"]
 
 
 def test_run_evaluation_checks_its_inputs_before_predicting(tmp_path: Path):

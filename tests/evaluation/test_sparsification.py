@@ -6,8 +6,16 @@ import numpy as np
 import pytest
 
 from ucfnet.errors import ConfigError
-from ucfnet.evaluation.sparsification import oracle_curve, pool_pixels, sparsification_curve, threshold_sweep
+from ucfnet.evaluation.sparsification import (
+    PAPER_SWEEPS,
+    PIXEL_SWEEPS,
+    oracle_curve,
+    pool_pixels,
+    sparsification_curve,
+    threshold_sweep,
+)
 from ucfnet.metrics import disparity_metrics
+from ucfnet.models.stereo.uncertainty import PIXEL_UNCERTAINTIES
 
 
 def _scene(seed: int = 0, n: int = 4000) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -92,3 +100,9 @@ def test_threshold_sweep_rows_hand_checked():
     np.testing.assert_allclose(table["overlap"], [0.25, 0.5, 0.75])
     np.testing.assert_allclose(table["label_d1_all"], [0.0, 50.0, 100 / 3])
     np.testing.assert_allclose(table["label_epe"], [0.0, 5.0, 10 / 3])
+
+
+def test_every_sigma_read_out_has_a_pixel_grid_and_final_stage_keeps_the_papers():
+    assert set(PIXEL_SWEEPS) == set(PIXEL_UNCERTAINTIES)
+    assert PIXEL_SWEEPS["final_stage"] == PAPER_SWEEPS["pixel"] == (0.7, 0.8, 0.9, 1.0)
+    assert all(list(grid) == sorted(grid) for grid in PIXEL_SWEEPS.values())

@@ -41,6 +41,7 @@ from ucfnet.evaluation.report import (
 from ucfnet.evaluation.scoring import METRIC_KEYS, EvaluationResult, evaluate_pairs, pairs_with_ground_truth
 from ucfnet.evaluation.sparsification import (
     PAPER_SWEEPS,
+    PIXEL_SWEEPS,
     SparsificationCurve,
     oracle_curve,
     proxy_sweep,
@@ -76,6 +77,8 @@ class _PixelPool:
     pred: list[np.ndarray] = field(default_factory=list)
     sgbm_pred: list[np.ndarray] = field(default_factory=list)
     uncertainty: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    #: the ranked model's configured σ read-out, the one ``u_pixel`` holds
+    readout: str = "final_stage"
 
     def add(self, source: str, values: np.ndarray) -> None:
         self.uncertainty.setdefault(source, []).append(np.asarray(values, dtype=np.float32))
@@ -97,17 +100,22 @@ class _PixelPool:
         return out
 
     def threshold_rows(self) -> list[list[Any]]:
-        """The paper's threshold grid (pixel σ 0.7…1.0, area 0.1…0.5), and the proxy filters' (sgbm LRC
-        0.5…2 px, sgbm_area 0.1…0.5) on the pooled pixels: filter, threshold, label D1 / EPE, density
-        and overlap (both over ground-truth pixels)."""
+        """The paper's threshold grid (pixel σ, area 0.1…0.5), and the proxy filters' (sgbm LRC 0.5…2 px,
+        sgbm_area 0.1…0.5) on the pooled pixels: filter, threshold, label D1 / EPE, density and overlap
+        (both over ground-truth pixels). ``pixel`` is the configured σ read-out on its grid
+        (:data:`PIXEL_SWEEPS`), ``pixel (<read-out>)`` each other read-out on its own."""
         if not self.gt:
             return []
         gt, pred = np.concatenate(self.gt), np.concatenate(self.pred)
+        grids = [("pixel", "u_pixel", PIXEL_SWEEPS[self.readout])]
+        grids += [(f"pixel ({name})", f"u_pixel_{name}", thresholds) for name, thresholds in PIXEL_SWEEPS.items()
+                  if name != self.readout]
+        grids.append(("area", "u_area", PAPER_SWEEPS["area"]))
         rows, sweeps = [], []
-        for method, source in (("pixel", "u_pixel"), ("area", "u_area")):
+        for method, source, thresholds in grids:
             if source in self.uncertainty:
                 sweeps.append((method, threshold_sweep(pred, gt, np.concatenate(self.uncertainty[source]),
-                                                       PAPER_SWEEPS[method])))
+                                                       thresholds)))
         if "sgbm_lrc" in self.uncertainty:
             sgbm_pred, discrepancy = np.concatenate(self.sgbm_pred), np.concatenate(self.uncertainty["sgbm_lrc"])
             sweeps.append(("sgbm", proxy_sweep("sgbm", pred, gt, sgbm_pred, discrepancy)))
@@ -317,9 +325,10 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
                 pool = pools[target]
                 pool.gt.append(gt[valid])
                 pool.pred.append(prediction.disparity[valid])
+                pool.readout = checkpoint.stereo.config["pixel_uncertainty"]
                 pool.add("u_pixel", prediction.sigma[valid])
                 for readout, sigma in prediction.sigmas.items():
-                    if readout != checkpoint.stereo.config.get("pixel_uncertainty"):
+                    if readout != pool.readout:
                         pool.add(f"u_pixel_{readout}", sigma[valid])
                 if prediction.area is not None:
                     pool.add("u_area", prediction.area[valid])

@@ -224,9 +224,11 @@ def threshold_table(rows: Sequence[Sequence[Any]], model: str) -> Table:
         ["Target", "Filter", "Threshold", "Label D1_all (%)", "Label EPE (px)", "Density (%)", "Overlap (%)"],
         [list(row) for row in rows],
         "Keep pixels with σ_pixel < t (pixel) or U_area < t (area), the paper's filters (best: pixel 0.9, "
-        "area 0.2); sgbm keeps SGBM's disparity where its left-right check agrees within t px, sgbm_area the "
-        "network's where SGBM-LRC (1 px) and the network agree within 1 px or U_area < t (classical proxies, "
-        "not the paper's). Density and overlap are shares of the pixels with ground truth.",
+        "area 0.2); pixel is the model's σ read-out (model.pixel_uncertainty) on its grid, pixel (…) the "
+        "other read-out on its own (the paper's t for final_stage, 2–6 px for the larger cascade sum); sgbm "
+        "keeps SGBM's disparity where its left-right check agrees within t px, sgbm_area the network's where "
+        "SGBM-LRC (1 px) and the network agree within 1 px or U_area < t (classical proxies, not the paper's). "
+        "Density and overlap are shares of the pixels with ground truth.",
     )
 
 

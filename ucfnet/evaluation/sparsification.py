@@ -25,9 +25,12 @@ METRICS = {"d1": "d1_all", "bad2": "bad2"}
 BAD2_THRESHOLD = 2.0
 DEFAULT_STEPS = 20
 
-#: the threshold-ablation table rows of the paper
 #: the thresholds of the paper's grid (pixel, area) and of the classical proxy filters beside them
 PAPER_SWEEPS = {"pixel": (0.7, 0.8, 0.9, 1.0), "area": (0.1, 0.2, 0.3, 0.4, 0.5)}
+#: the pixel filter's grid per σ read-out (ucfnet.models.stereo.uncertainty.PIXEL_UNCERTAINTIES): the
+#: paper's for the 1/2 stage's σ; the cascade sum is about three times larger (its median 5–6 px on the
+#: default's pre-trained model against 1.4–2.0), so its grid spans the same 2–60 % label densities
+PIXEL_SWEEPS = {"final_stage": PAPER_SWEEPS["pixel"], "cascade": (2.0, 3.0, 4.0, 5.0, 6.0)}
 PROXY_SWEEPS = {"sgbm": (0.5, 1.0, 2.0), "sgbm_area": (0.1, 0.2, 0.3, 0.4, 0.5)}
 
 
