@@ -254,8 +254,9 @@ def test_checkpoint_loads_and_matches_a_directly_loaded_network(converted, loade
     checkpoint, ours = loaded
     net = checkpoint.stereo
     assert isinstance(net, UCFNet) and not net.training
+    # CFNet's weights come with the paper's σ read-out (the 1/2 stage's), whatever the profile's is.
     assert net.config == {"max_disp": 256, "width": 1.0, "activation": "mish", "cascade_planes": [16, 12],
-                          "refinement": True}
+                          "refinement": True, "pixel_uncertainty": "final_stage"}
     meta = checkpoint.meta
     assert meta["source_file"] == str(cfnet_file)
     assert meta["source_sha256"] == hashlib.sha256(cfnet_file.read_bytes()).hexdigest()
