@@ -23,7 +23,7 @@ from ucfnet.data.pairs import StereoPair
 from ucfnet.errors import CheckpointError, InputFileError
 from ucfnet.evaluation.baselines import network_lrc
 from ucfnet.evaluation.figures import Panel, example_grid, rounds_figure, sparsification_figure
-from ucfnet.evaluation.inputs import SOURCE_LABELS, EvaluationInputs, RoundInputs
+from ucfnet.evaluation.inputs import SOURCE_LABELS, EvaluationInputs, RoundInputs, readout_source
 from ucfnet.evaluation.report import (
     METRIC_LABELS,
     ON_SGBM_PIXELS,
@@ -108,7 +108,7 @@ class _PixelPool:
             return []
         gt, pred = np.concatenate(self.gt), np.concatenate(self.pred)
         grids = [("pixel", "u_pixel", PIXEL_SWEEPS[self.readout])]
-        grids += [(f"pixel ({name})", f"u_pixel_{name}", thresholds) for name, thresholds in PIXEL_SWEEPS.items()
+        grids += [(f"pixel ({name})", readout_source(name), thresholds) for name, thresholds in PIXEL_SWEEPS.items()
                   if name != self.readout]
         grids.append(("area", "u_area", PAPER_SWEEPS["area"]))
         rows, sweeps = [], []
@@ -329,7 +329,7 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
                 pool.add("u_pixel", prediction.sigma[valid])
                 for readout, sigma in prediction.sigmas.items():
                     if readout != pool.readout:
-                        pool.add(f"u_pixel_{readout}", sigma[valid])
+                        pool.add(readout_source(readout), sigma[valid])
                 if prediction.area is not None:
                     pool.add("u_area", prediction.area[valid])
                 if settings.lrc:

@@ -7,14 +7,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ucfnet.errors import ConfigError
+from ucfnet.models.stereo.uncertainty import PIXEL_UNCERTAINTIES
+
+
+def readout_source(readout: str) -> str:
+    """The sparsification source of a σ read-out other than the model's configured one (``u_pixel``)."""
+    return f"u_pixel_{readout}"
+
 
 #: sparsification sources: column key in the plots CSV → label in tables and legends. U_pixel is the
-#: model's configured σ read-out (what its filters and area net use); ``u_pixel_<read-out>`` the others
-#: (ucfnet.models.stereo.uncertainty.PIXEL_UNCERTAINTIES), side by side
+#: model's configured σ read-out (what its filters and area net use); :func:`readout_source` keys the
+#: others, side by side
 SOURCE_LABELS = {
     "u_pixel": "U_pixel",
-    "u_pixel_final_stage": "U_pixel (final_stage)",
-    "u_pixel_cascade": "U_pixel (cascade)",
+    **{readout_source(readout): f"U_pixel ({readout})" for readout in PIXEL_UNCERTAINTIES},
     "u_area": "U_area",
     "lrc": "LRC",
     "sgbm_lrc": "SGBM+LRC",
