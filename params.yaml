@@ -128,6 +128,7 @@ mono:
   lr: 0.0005
   silog_lambda: 0.85
   compare: true         # also train on ground truth and on dense predictions (the paper's comparison)
+  transductive: true    # also on the held-out images' labels (no ground truth): the paper's "_full" rows
   filter: null          # the labels' filter and threshold; null = the final round's (sgbm, 1 px). sgbm_area 0.2
   threshold: null       # did no better (AbsRel 0.53 against dense's 0.49, 9 runs; docs/results.md)
 

@@ -120,6 +120,7 @@ mono:
   lr: 0.0001
   silog_lambda: 0.85
   compare: true         # also train on ground truth and on dense predictions (the paper's comparison)
+  transductive: true    # also on the held-out images' labels (no ground truth): the paper's "_full" rows
   filter: null          # the final round's labels, as the paper trains its monocular networks
   threshold: null
 

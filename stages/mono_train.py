@@ -2,7 +2,9 @@
 
 With ``mono.compare`` it also trains the same network, with the same schedule, on the ground truth
 and on the dense unfiltered predictions (the paper's comparison), all scored on held-out images,
-beside a constant depth (the pseudo-labels' median) that every trained network has to beat.
+beside a constant depth (the pseudo-labels' median) that every trained network has to beat. With
+``mono.transductive`` it trains the paper's "_full" rows too: the same labels over the held-out
+images as well (still no ground truth; ``ucfnet.mono.experiment.supervision_plan``).
 """
 
 from __future__ import annotations
@@ -18,9 +20,10 @@ from ucfnet.mono.experiment import (
     evaluate_mono,
     focal_baseline_metres,
     median_label_depth,
+    supervision_plan,
     write_supervision_sets,
 )
-from ucfnet.mono.kinds import CONSTANT, SUPERVISIONS
+from ucfnet.mono.kinds import CONSTANT
 from ucfnet.runtime.datasets import dataset_pairs
 from ucfnet.runtime.paths import FINAL_MODEL, METRICS, RUNS
 from ucfnet.runtime.stage import run_stage, start_stage
@@ -41,16 +44,16 @@ def main() -> None:
     if not test_pairs:
         raise DatasetError(f"mono.dataset {mono_params.dataset!r}: no held-out pair; set mono.test_pairs > 0")
     out_dir = RUNS / "mono"
+    labelled = pairs if mono_params.transductive else train_pairs
     labels = write_supervision_sets(
-        load_checkpoint(FINAL_MODEL, ctx.device), train_pairs, out_dir / "supervision",
+        load_checkpoint(FINAL_MODEL, ctx.device), labelled, out_dir / "supervision",
         method=method, threshold=threshold, device=ctx.device, sgbm=params.sgbm,
     )
     focal_baseline = focal_baseline_metres(pairs)
-    supervisions = SUPERVISIONS if mono_params.compare else SUPERVISIONS[:1]
+    plan = supervision_plan(train_pairs, labels, compare=mono_params.compare,
+                            transductive=mono_params.transductive, all_pairs=pairs)
     results = {}
-    for supervision in supervisions:
-        label_paths = None if supervision == "ground_truth" else labels[supervision]
-        used = train_pairs if label_paths is None else [p for p in train_pairs if p.pair_id in label_paths]
+    for supervision, (used, label_paths) in plan.items():
         if not used:
             # Every label was empty (the paper's tunnel case for all images): nothing to learn from.
             log.warning("mono (%s): no training pair has a label; skipped", supervision)
@@ -69,8 +72,9 @@ def main() -> None:
         name = "model.pt" if supervision == "pseudo_label" else f"model_{supervision}.pt"
         save_checkpoint(out_dir / name, stereo=None, mono=mono.cpu(), meta={"supervision": supervision})
         log.info("mono (%s): AbsRel %.3f, δ<1.25 %.3f", supervision, metrics["abs_rel"], metrics["a1"])
-    if labels["pseudo_label"]:
-        depth = median_label_depth(labels["pseudo_label"], focal_baseline)
+    train_labels = plan["pseudo_label"][1]
+    if train_labels:
+        depth = median_label_depth(train_labels, focal_baseline)
         metrics = evaluate_mono(ConstantDepth(depth), test_pairs, focal_baseline, ctx.device, mono_params.max_depth)
         results[CONSTANT] = {**metrics, "depth": depth}
         log.info("mono (%s %.2f m): AbsRel %.3f", CONSTANT, depth, metrics["abs_rel"])

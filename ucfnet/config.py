@@ -210,6 +210,7 @@ class MonoParams(Section):
     lr: PositiveFloat = 1e-4
     silog_lambda: Annotated[float, Field(ge=0, le=1)] = 0.85
     compare: bool = True
+    transductive: bool = True  # also the paper's "_full" sets: labels of the held-out images too (no ground truth)
     filter: Filter | None = None  # the pseudo-labels' filter; null = the final round's (the paper's reading)
     threshold: PositiveFloat | None = None  # with ``filter``; null with it
 

@@ -19,13 +19,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ucfnet.errors import InputFileError
-from ucfnet.mono.kinds import CONSTANT
+from ucfnet.mono.kinds import MONO_KINDS
 
 SEED_KEY = "common.seed"
 NOT_A_VARIANT = frozenset({SEED_KEY, "common.num_threads"})  # runs of one method differ in these
 ROUND_MODELS = ("pretrained", "r1", "r2", "sgbm")
 ROUND_STEPS = (("pretrained", "r1"), ("r1", "r2"), ("pretrained", "r2"))
-MONO_KINDS = ("pseudo_label", "dense", "ground_truth", CONSTANT)
 AUC_SOURCES = ("U_area", "U_pixel", "LRC")
 
 

@@ -5,7 +5,10 @@ Supervision sets for the comparison (same schedule for each, evaluated on held-o
 * ``pseudo_label`` — the final stereo model's area- (or pixel-) filtered labels (the paper's
   "unsupervised" monocular result);
 * ``ground_truth`` — the target's ground-truth disparity (the supervised reference);
-* ``dense`` — the final model's dense, unfiltered predictions (what filtering is for).
+* ``dense`` — the final model's dense, unfiltered predictions (what filtering is for);
+* ``pseudo_label_full``, ``dense_full`` (``mono.transductive``) — the paper's "_full" rows: the same
+  labels over the held-out images too. Still no ground truth, but the network has seen the images
+  it is scored on, so these rows compare with each other, not with the three above.
 
 Beside them, ``constant`` predicts one depth everywhere, the median of the pseudo-labels' depths
 (no ground truth used): the reference a trained network has to beat before any comparison of its
@@ -34,6 +37,7 @@ from ucfnet.inference.store import file_stem
 from ucfnet.io.atomic import atomic_directory
 from ucfnet.io.checkpoints import Checkpoint
 from ucfnet.mono.depth import EigenMetricsAccumulator, disparity_to_depth
+from ucfnet.mono.kinds import SUPERVISIONS, TRANSDUCTIVE
 from ucfnet.pseudo_labels.filters import label_from_prediction, sgbm_for
 
 PathLike = str | os.PathLike[str]
@@ -88,6 +92,39 @@ def write_supervision_sets(
                 write_kitti_disparity(tmp / "pseudo_label" / stem, label)
                 paths["pseudo_label"][pair.pair_id] = out_dir / "pseudo_label" / stem
     return paths
+
+
+def supervision_plan(
+    train_pairs: Sequence[StereoPair],
+    labels: Mapping[str, Mapping[str, Path]],
+    *,
+    compare: bool,
+    transductive: bool,
+    all_pairs: Sequence[StereoPair] = (),
+) -> dict[str, tuple[list[StereoPair], dict[str, Path] | None]]:
+    """Supervision name → (its training pairs, their label files; None = ground truth), in training order.
+
+    ``labels`` are :func:`write_supervision_sets`' files; a pair without a label file is left out of a
+    set. The :data:`TRANSDUCTIVE` sets train on every pair of ``all_pairs`` (held-out ones included);
+    ``pseudo_label_full`` comes with ``transductive``, ``dense_full`` only with ``compare`` too.
+    """
+    train_ids = {pair.pair_id for pair in train_pairs}
+    plan: dict[str, tuple[list[StereoPair], dict[str, Path] | None]] = {}
+    for name in SUPERVISIONS if compare else SUPERVISIONS[:1]:
+        if name == "ground_truth":
+            plan[name] = (list(train_pairs), None)
+            continue
+        paths = {pair_id: path for pair_id, path in labels[name].items() if pair_id in train_ids}
+        plan[name] = ([pair for pair in train_pairs if pair.pair_id in paths], paths)
+    if transductive:
+        for name, source in TRANSDUCTIVE.items():
+            if source not in plan:
+                continue
+            if not all_pairs:
+                raise DatasetError(f"mono {name}: no pairs given to train on (the held-out ones included)")
+            paths = dict(labels[source])
+            plan[name] = ([pair for pair in all_pairs if pair.pair_id in paths], paths)
+    return plan
 
 
 class ConstantDepth(nn.Module):
