@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import copy
+import typing
 from pathlib import Path
 
 import pytest
 import yaml
 
-from ucfnet.config import load_params, params_hash, parse_params
+from ucfnet.config import ModelParams, load_params, params_hash, parse_params
 from ucfnet.errors import ConfigError
+from ucfnet.models.stereo.uncertainty import PIXEL_UNCERTAINTIES
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -162,3 +164,9 @@ def test_mono_labels_default_to_the_final_round_and_take_a_filter_with_its_thres
         parse_params(_mutated(data, "mono.threshold", 1.5))
     with pytest.raises(ConfigError, match=r"mono\.filter"):
         parse_params(_mutated(data, "mono.filter", "median"))
+
+
+def test_the_sigma_read_outs_params_accept_are_the_networks() -> None:
+    # config.py types them without importing torch; the network's tuple is the list of record
+    annotation = ModelParams.model_fields["pixel_uncertainty"].annotation
+    assert typing.get_args(annotation) == PIXEL_UNCERTAINTIES
