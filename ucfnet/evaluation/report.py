@@ -243,9 +243,9 @@ def mono_table(metrics: Mapping[str, Any]) -> Table:
         ["Model", *(label for _, label in MONO_METRICS)],
         [[name, *(values.get(key) for key, _ in MONO_METRICS)] for name, values in named],
         "AbsRel, SqRel, RMSE, RMSE log: lower is better; δ thresholds: higher is better. constant: the "
-        "pseudo-labels' median depth at every pixel, the reference a trained network has to beat. *_full: "
-        "trained on the same kind of labels over the held-out images too (the paper's transductive rows; no "
-        "ground truth, but the scored images are seen), comparable with each other only.",
+        "pseudo-labels' median depth at every pixel, the reference a trained network has to beat. Rows "
+        "ending in _full train on the held-out images' labels too (the paper's transductive rows: no ground "
+        "truth, but the scored images are seen); compare them with each other.",
     )
 
 
