@@ -1,5 +1,6 @@
-# Embedded default profile: the whole `dvc repro` takes about 42 min alone on a 2-core AVX2 CPU
-# at two threads, about 52 min at one thread beside another run (2026-12-17; docs/results.md).
+# Embedded default profile: the whole `dvc repro` took 30–42 min alone on a 2-core AVX2 CPU at two
+# threads (36 min on 2026-12-18, the mono _full rows included), about 52 min at one thread beside
+# another run (docs/results.md).
 # The paper's settings are in params/paper.yaml (see the README to switch).
 common:
   device: auto          # auto (CUDA when available, else CPU), cpu, or cuda:N
