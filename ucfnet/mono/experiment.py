@@ -8,7 +8,8 @@ Supervision sets for the comparison (same schedule for each, evaluated on held-o
 * ``dense`` — the final model's dense, unfiltered predictions (what filtering is for);
 * ``pseudo_label_full``, ``dense_full`` (``mono.transductive``) — the paper's "_full" rows: the same
   labels over the held-out images too. Still no ground truth, but the network has seen the images
-  it is scored on, so these rows compare with each other, not with the three above.
+  it is scored on, so these rows compare with each other, and with ``ground_truth`` only as the
+  paper does (labels made without ground truth against labels that are ground truth).
 
 Beside them, ``constant`` predicts one depth everywhere, the median of the pseudo-labels' depths
 (no ground truth used): the reference a trained network has to beat before any comparison of its
