@@ -20,6 +20,7 @@ stages:
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
+      - ucfnet/runtime/lifetime.py
       - ucfnet/runtime/paths.py
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
@@ -27,8 +28,8 @@ stages:
     params:
       - params.yaml:              # every key: any edit re-runs the check
     outs:
-      - runs/validate/params.json # the same for every valid params.yaml, so a valid edit re-runs only
-                                  # the stages whose own params changed
+      - runs/validate/params.json: # the same for every valid params.yaml, so a valid edit re-runs only
+          persist: true           # the stages whose own params changed; persist: a failed check keeps it
 
   prepare:
     desc: Generate the synthetic source and target domains and write the real Middlebury pair.
@@ -59,6 +60,7 @@ stages:
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
+      - ucfnet/runtime/lifetime.py
       - ucfnet/runtime/paths.py
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
@@ -99,6 +101,7 @@ stages:
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
+      - ucfnet/runtime/lifetime.py
       - ucfnet/runtime/paths.py
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
@@ -140,6 +143,7 @@ stages:
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
+      - ucfnet/runtime/lifetime.py
       - ucfnet/runtime/paths.py
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
@@ -192,6 +196,7 @@ stages:
       - ucfnet/training/stereo.py
       - data/manifests/source
       - data/synthetic
+      - weights/ucfnet-synthetic-w0.25.pt  # pretrain.init_checkpoint: the shipped pre-trained weights
     params:
       - common.device
       - common.seed
@@ -212,6 +217,7 @@ stages:
     metrics:
       - metrics/pretrain.json:
           cache: false
+          persist: true
 
   area_net:
     desc: Train the area-level uncertainty network with the stereo network frozen.
@@ -262,6 +268,7 @@ stages:
     metrics:
       - metrics/area_net.json:
           cache: false
+          persist: true
 
   predict:
     foreach: ${rounds}
@@ -289,6 +296,7 @@ stages:
         - ucfnet/runtime/allocator.py
         - ucfnet/runtime/datasets.py
         - ucfnet/runtime/devices.py
+        - ucfnet/runtime/lifetime.py
         - ucfnet/runtime/paths.py
         - ucfnet/runtime/precision.py
         - ucfnet/runtime/seeding.py
@@ -309,6 +317,7 @@ stages:
       metrics:
         - metrics/rounds/${key}/predict.json:
             cache: false
+            persist: true
 
   filter:
     foreach: ${rounds}
@@ -346,6 +355,7 @@ stages:
         - ucfnet/runtime/allocator.py
         - ucfnet/runtime/datasets.py
         - ucfnet/runtime/devices.py
+        - ucfnet/runtime/lifetime.py
         - ucfnet/runtime/paths.py
         - ucfnet/runtime/precision.py
         - ucfnet/runtime/seeding.py
@@ -366,6 +376,7 @@ stages:
       metrics:
         - metrics/rounds/${key}/labels.json:
             cache: false
+            persist: true
 
   adapt:
     foreach: ${rounds}
@@ -436,6 +447,7 @@ stages:
       metrics:
         - metrics/rounds/${key}/adapt.json:
             cache: false
+            persist: true
 
   iterate:
     desc: The round ledger (every round's label metadata and metrics) and the final model.
@@ -467,6 +479,7 @@ stages:
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/datasets.py
       - ucfnet/runtime/devices.py
+      - ucfnet/runtime/lifetime.py
       - ucfnet/runtime/paths.py
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
@@ -482,6 +495,7 @@ stages:
     metrics:
       - metrics/iterate.json:
           cache: false
+          persist: true
 
   mono_train:
     desc: Train a monocular depth network on the final round's pseudo-labels alone.
@@ -514,6 +528,7 @@ stages:
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/datasets.py
       - ucfnet/runtime/devices.py
+      - ucfnet/runtime/lifetime.py
       - ucfnet/runtime/paths.py
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
@@ -535,6 +550,7 @@ stages:
     metrics:
       - metrics/mono.json:
           cache: false
+          persist: true
 
   evaluate:
     desc: Every metric against ground truth, the paper's tables and figures, and the report.
@@ -560,6 +576,7 @@ stages:
       - ucfnet/evaluation/scoring.py
       - ucfnet/evaluation/sparsification.py
       - ucfnet/evaluation/teacher.py
+      - ucfnet/headline.py
       - ucfnet/inference
       - ucfnet/io
       - ucfnet/metrics.py
@@ -571,6 +588,7 @@ stages:
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
+      - ucfnet/runtime/lifetime.py
       - ucfnet/runtime/paths.py
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
@@ -596,8 +614,10 @@ stages:
     metrics:
       - metrics/evaluate.json:
           cache: false
+          persist: true
       - metrics/sparsification.json:   # AUC per target and uncertainty source
           cache: false
+          persist: true
     plots:
       - plots:
           cache: false

@@ -1,6 +1,6 @@
-# Embedded default profile: the whole `dvc repro` took 30–42 min alone on a 2-core AVX2 CPU at two
-# threads (36 min on 2026-12-18, the mono _full rows included), about 52 min at one thread beside
-# another run (docs/results.md).
+# Embedded default profile: from the shipped pre-trained weights (weights/README.md), the whole `dvc repro`
+# of a fresh clone took 24 min 47 s alone on a 2-core AVX2 CPU at two threads (2026-12-19, experiment
+# d-s0; stage times in docs/results.md).
 # The paper's settings are in params/paper.yaml (see the README to switch).
 common:
   device: auto          # auto (CUDA when available, else CPU), cpu, or cuda:N
@@ -49,20 +49,21 @@ area_model:
 
 pretrain:
   dataset: synthetic-source
-  scenes: fixed         # prepare.source's 160 cached pairs, as the paper's fixed SceneFlow. `generated` (a fresh
-                        # scene per sample) measured worse at equal wall time: docs/results.md
+  scenes: fixed         # prepare.source's cached pairs, as the paper's fixed SceneFlow
   crop: [128, 256]
   batch_size: 2
   lr: 0.001
-  relu_epochs: 7        # switch training: ReLU first (paper 20) …
-  mish_epochs: 5        # … then Mish (paper 15); 4 + 3 measured far worse to the end (docs/results.md)
-  refine_epochs: 1      # refinement alone, trunk frozen (paper 20)
+  relu_epochs: 0        # switch training: ReLU first (paper 20) …
+  mish_epochs: 0        # … then Mish (paper 15); 0 + 0 + 0: the shipped weights below are the pre-trained
+  refine_epochs: 0      # refinement alone, trunk frozen (paper 20); model as they are (weights/README.md
+                        # has the from-scratch command: 2 + 1 + 1 epochs of 1,500 source pairs)
   refine_lr: 0.0001
-  mish_milestones: []  # no decay in this short run (paper: [0.6667, 0.8, 0.9333])
+  mish_milestones: []  # fractions of the Mish phase after which lr halves (not in the paper: docs/training.md)
   loss_weights: {stage3: 0.5, stage2: 0.7, stage1: 1.0, refined: 1.0}
   checkpoint_every: 100
   num_workers: 0
-  init_checkpoint: null  # a ucfnet checkpoint to start from (ucfnet import-cfnet); not the paper's
+  init_checkpoint: weights/ucfnet-synthetic-w0.25.pt  # where pre-training starts: the shipped weights (a DVC
+                        # dep of pretrain), null (from scratch) or an imported CFNet (ucfnet import-cfnet)
 
 area_net:
   dataset: synthetic-source

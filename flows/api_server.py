@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import logging
 import os
 import signal
 import socket
@@ -24,9 +25,12 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import httpx
 from prefect.settings import PREFECT_API_URL, temporary_settings
+
+from flows.run_records import crash_orphans
 
 #: seconds between the child's checks that its parent still lives
 PARENT_POLL_SECONDS = 0.5
@@ -34,8 +38,14 @@ PARENT_POLL_SECONDS = 0.5
 SHUTDOWN_GRACE_SECONDS = 5.0
 #: seconds to wait for the server to answer /health (SQLite migrations on first start)
 STARTUP_TIMEOUT_SECONDS = 120.0
+#: seconds the queued events and logs may take to reach the server before it stops
+FLUSH_TIMEOUT_SECONDS = 30.0
+#: seconds the stopping server gives its services to handle the events already received
+SETTLE_TIMEOUT_SECONDS = 3.0
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+
+log = logging.getLogger("ucfnet")
 
 
 class ServerStartError(RuntimeError):
@@ -78,7 +88,9 @@ def guarded_server(timeout: float = STARTUP_TIMEOUT_SECONDS) -> Iterator[tuple[s
     port = free_port()
     command = [sys.executable, "-m", "flows.api_server", "--port", str(port), "--parent", str(os.getpid())]
     env = {**os.environ, "PREFECT_UI_ENABLED": "false", "PREFECT_SERVER_ANALYTICS_ENABLED": "false"}
-    process = subprocess.Popen(command, cwd=REPO_ROOT, env=env)
+    # Its own session: a Ctrl-C at the terminal (SIGINT to the foreground group) reaches the flow
+    # process alone, which still needs the server to pause its schedules and flush its logs.
+    process = subprocess.Popen(command, cwd=REPO_ROOT, env=env, start_new_session=True)
     try:
         api_url = f"http://127.0.0.1:{port}/api"
         _wait_healthy(process, api_url, timeout)
@@ -87,10 +99,24 @@ def guarded_server(timeout: float = STARTUP_TIMEOUT_SECONDS) -> Iterator[tuple[s
         _stop(process)
 
 
+def flush_to_api(timeout: float = FLUSH_TIMEOUT_SECONDS) -> None:
+    """Send the events and log lines still queued in this process to the API, waiting up to
+    ``timeout`` seconds for each queue. Prefect does this at interpreter exit, too late for a
+    temporary server stopped before then: its last lines would fail with "All connection attempts
+    failed". Events go first, as the engine's own messages about them are logs."""
+    from prefect.events.worker import EventsWorker
+    from prefect.logging.handlers import APILogWorker
+
+    EventsWorker.drain_all(timeout=timeout)
+    APILogWorker.drain_all(timeout=timeout)
+
+
 @contextlib.contextmanager
 def api_session() -> Iterator[str]:
     """The Prefect API for this process's flow runs: ``PREFECT_API_URL`` when it is set, else a
-    guarded temporary server (see the module docstring). Yields the API URL."""
+    guarded temporary server (see the module docstring) that stops only after this process's
+    events and logs reached it. On a temporary server, runs left RUNNING by a killed flow process
+    are first marked crashed (:func:`flows.run_records.crash_orphans`). Yields the API URL."""
     configured = PREFECT_API_URL.value()
     if configured:
         yield configured
@@ -98,8 +124,11 @@ def api_session() -> Iterator[str]:
     with guarded_server() as (api_url, _pid), temporary_settings(updates={PREFECT_API_URL: api_url}):
         os.environ["PREFECT_API_URL"] = api_url
         try:
+            for name in crash_orphans():
+                log.warning("flow run %s was left RUNNING by a killed process: marked crashed", name)
             yield api_url
         finally:
+            flush_to_api()
             os.environ.pop("PREFECT_API_URL", None)
 
 
@@ -110,6 +139,40 @@ def _watch_parent(parent: int) -> None:
     os.kill(os.getpid(), signal.SIGTERM)
     time.sleep(SHUTDOWN_GRACE_SECONDS)
     os._exit(1)
+
+
+def _backlog() -> int:
+    """Messages received by the server's in-memory broker that its services have not taken yet."""
+    from prefect.server.utilities.messaging.memory import Topic
+
+    return sum(sub._queue.qsize() + sub._retry.qsize()
+               for topic in list(Topic._topics.values()) for sub in list(topic._subscriptions))
+
+
+async def _settle(timeout: float = SETTLE_TIMEOUT_SECONDS, quiet: float = 0.3) -> None:
+    """Wait (up to ``timeout``) until the broker has been empty for ``quiet`` seconds, so stopping the
+    services does not cancel them mid-write ("Error flushing 1 events" from the task run recorder)."""
+    import asyncio
+
+    deadline, empty_since = time.monotonic() + timeout, None
+    while time.monotonic() < deadline:
+        now = time.monotonic()
+        empty_since = (empty_since or now) if _backlog() == 0 else None
+        if empty_since is not None and now - empty_since >= quiet:
+            return
+        await asyncio.sleep(0.05)
+
+
+def _settling_server(config: Any) -> Any:
+    """A uvicorn server that lets the services finish their backlog before it shuts them down."""
+    import uvicorn
+
+    class SettlingServer(uvicorn.Server):
+        async def shutdown(self, sockets: Any = None) -> None:
+            await _settle()
+            await super().shutdown(sockets)
+
+    return SettlingServer(config)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -124,8 +187,9 @@ def main(argv: list[str] | None = None) -> None:
     if os.getppid() != args.parent:
         raise SystemExit(f"api_server: parent {args.parent} is already gone")
     threading.Thread(target=_watch_parent, args=(args.parent,), daemon=True, name="watch-parent").start()
-    uvicorn.run(create_app(ephemeral=True, final=True), host="127.0.0.1", port=args.port, log_level="error",
-                lifespan="on")
+    config = uvicorn.Config(create_app(ephemeral=True, final=True), host="127.0.0.1", port=args.port,
+                            log_level="error", lifespan="on")
+    _settling_server(config).run()
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ from pathlib import Path
 import networkx as nx
 
 from ucfnet.errors import UCFNetError
+from ucfnet.runtime.lifetime import set_parent_death_signal
 
 #: what ``dvc repro`` prints for a stage whose deps, params and outs are unchanged
 SKIPPED_MARK = "didn't change, skipping"
@@ -82,12 +83,14 @@ def run_dvc(args: Sequence[str], root: str | os.PathLike[str], emit: Callable[[s
     """Run ``dvc ARGS`` in ``root``, passing each output line to ``emit`` as it arrives.
 
     Returns the exit code and the lines (stderr is merged into stdout so they keep their order).
+    DVC gets SIGTERM when this process dies, even by SIGKILL, and its stage in turn
+    (``ucfnet/runtime/lifetime.py``): a killed flow leaves no ``dvc repro`` running.
     """
     env = {**os.environ, "DVC_NO_ANALYTICS": "1", "PYTHONUNBUFFERED": "1"}
     lines: list[str] = []
     with subprocess.Popen(
         [*dvc_command(), *args], cwd=Path(root), env=env, stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT, text=True, errors="replace", bufsize=1,
+        stderr=subprocess.STDOUT, text=True, errors="replace", bufsize=1, preexec_fn=set_parent_death_signal,
     ) as process:
         for line in process.stdout or ():
             line = line.rstrip("\n")

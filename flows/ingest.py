@@ -3,7 +3,9 @@
 The steps (recover, scan, validate, commit, quarantine) are :mod:`ucfnet.ingest`; this flow runs
 each as a Prefect task, publishes a summary artifact and, when pairs were accepted, starts a new
 adaptation through the pipeline flow. The pipeline sees the pairs once ``pairs:data/ingested``
-is one of the ``targets`` in params.yaml. Deployed on a schedule by ``flows/serve.py`` or
+is one of the ``targets`` in params.yaml. When it adds pairs it emits the Prefect event
+:data:`PAIRS_ADDED_EVENT` (resource :func:`dataset_resource_id`), on which prefect.yaml's trigger
+starts the pipeline deployment. Deployed on a schedule by ``flows/serve.py`` or
 ``prefect deploy`` (prefect.yaml); run once with::
 
     python -m flows.ingest --root .
@@ -20,24 +22,30 @@ from typing import Any
 from prefect import Task, flow, get_run_logger, task
 from prefect.artifacts import create_markdown_artifact
 from prefect.cache_policies import NO_CACHE
+from prefect.events import emit_event
 
+from flows import run_records
 from flows.api_server import api_session
+from flows.cli_args import existing_dir, positive_int
 from flows.dvc_stages import run_dvc, stale_stages
 from flows.pipeline import pipeline_flow
 from ucfnet import ingest
+from ucfnet.errors import InputFileError
 from ucfnet.evaluation.report import Table, markdown_table
 from ucfnet.io.pixel_limit import DEFAULT_MAX_PIXELS, set_max_pixels
 
 SUMMARY_KEY = "ucfnet-ingest"
+#: the event an ingest that added pairs emits; prefect.yaml's trigger on the pipeline deployment expects it
+PAIRS_ADDED_EVENT = "ucfnet.ingest.pairs-added"
+#: the event resource's label that says whether the ingest run itself starts the pipeline (``run_pipeline``):
+#: the trigger matches ``"false"`` only, so no ingest starts two pipelines
+PIPELINE_STARTED_LABEL = "ucfnet.pipeline-started"
 
 #: stages re-run after an ingest even if DVC does not track data/ingested as their dependency:
 #: ``target_manifests`` rescans every target spec, so new pairs reach the rounds; when nothing it
 #: reads changed its outputs stay identical and DVC skips everything downstream
 DEFAULT_REFRESH = ("target_manifests",)
 
-#: what the ingest keeps under DVC inside the target folder (each with its own ``.dvc`` file, so the
-#: folder itself, a dependency of the ``target_manifests`` stage, exists in every clone)
-TRACKED = ("left", "right", "manifest.parquet")
 
 
 @functools.cache
@@ -62,19 +70,14 @@ def _summary(report: ingest.IngestReport) -> str:
 
 
 def track_ingested(root: str, target: str, push: bool) -> dict[str, Any]:
-    """``dvc add`` the accepted pairs and their manifest (then ``dvc push`` them if ``push``), so a
-    lost disk does not lose the only copy. Outside a DVC project nothing is tracked. Returns what
-    was tracked and whether DVC succeeded; a DVC failure is logged, the committed pairs stay."""
+    """What the run put under DVC (the ingest itself ``dvc add``-ed each batch before removing its
+    inbox copies, :func:`ucfnet.ingest.track_with_dvc`), then ``dvc push`` of it if ``push``, so a
+    lost disk does not lose the only copy. Outside a DVC project nothing is tracked."""
     logger = get_run_logger()
     folder = Path(root) / target
-    present = [f"{target}/{name}" for name in TRACKED if (folder / name).exists()]
+    present = [f"{target}/{name}" for name in ingest.DVC_TRACKED if (folder / name).exists()]
     if not (Path(root) / ".dvc").is_dir() or not present:
         return {"tracked": [], "pushed": False, "ok": True}
-    code, lines = run_dvc(["add", "--quiet", *present], root, logger.info)
-    if code != 0:
-        logger.error("dvc add %s failed (exit %d): the pairs are ingested but not under DVC yet; the next"
-                     " run retries. %s", " ".join(present), code, " ".join(lines[-3:]))
-        return {"tracked": [], "pushed": False, "ok": False}
     logger.info("under DVC: %s (commit the .dvc files; `dvc push` backs the pairs up)",
                 ", ".join(p + ".dvc" for p in present))
     if not push:
@@ -83,6 +86,22 @@ def track_ingested(root: str, target: str, push: bool) -> dict[str, Any]:
     if code != 0:
         logger.error("dvc push failed (exit %d): %s", code, " ".join(lines[-3:]))
     return {"tracked": present, "pushed": code == 0, "ok": code == 0}
+
+
+def dataset_resource_id(target: str) -> str:
+    """The event resource id of an ingest target folder: ``data/ingested`` → ``ucfnet.dataset.data/ingested``."""
+    return f"ucfnet.dataset.{Path(target).as_posix()}"
+
+
+def emit_pairs_added(target: str, pair_ids: list[str], pipeline_started: bool) -> None:
+    """Emit :data:`PAIRS_ADDED_EVENT` for ``pair_ids`` just added to ``target``; its related resources
+    (this flow run, its flow and deployment) are added by Prefect."""
+    emit_event(
+        event=PAIRS_ADDED_EVENT,
+        resource={"prefect.resource.id": dataset_resource_id(target), "prefect.resource.name": target,
+                  PIPELINE_STARTED_LABEL: str(pipeline_started).lower()},
+        payload={"count": len(pair_ids), "pair_ids": pair_ids},
+    )
 
 
 @flow(name="ucfnet-ingest")
@@ -105,22 +124,31 @@ def ingest_flow(
     and ``run_pipeline`` is set, reproduce the pipeline (``pipeline_targets``: only those stages;
     ``refresh_stages``, default :data:`DEFAULT_REFRESH`, are forced so they rescan the data).
 
-    With ``track`` the accepted pairs and their manifest are ``dvc add``-ed after every run (and
-    ``dvc push``-ed with ``push``). With nothing new, a stale project (``dvc status`` reports
+    With ``track`` the accepted pairs and their manifest are ``dvc add``-ed before their inbox copies
+    are removed (a failed ``dvc add`` fails the run with DVC's reason and keeps the inbox copies for
+    the next run) and ``dvc push``-ed with ``push``. With nothing new, a stale project (``dvc status`` reports
     changes, e.g. after a run was killed midway) is reproduced all the same. Returns counts
     (``accepted``, ``recovered``, ``quarantined``, ``waiting``), the accepted ids, ``dvc``
     (:func:`track_ingested`'s result), ``resumed`` (the stale stages a run with nothing new
     resumed) and ``busy`` (another ingest held the lock, so this run did nothing).
 
+    A run that added pairs emits :data:`PAIRS_ADDED_EVENT` once they are committed (and tracked),
+    before any pipeline starts (:func:`emit_pairs_added`).
+
+    A missing ``root`` raises :class:`~ucfnet.errors.InputFileError` before anything is created.
     A pair over the pixel limit (``max_pixels``; default: ``common.max_pixels`` of the project's
     params.yaml) is quarantined with that reason, judged from its header before it is decoded.
     """
     logger = get_run_logger()
+    run_records.claim()
+    if not Path(root).is_dir():
+        raise InputFileError(f"ingest root {root}: no such directory (the project to ingest into must exist)")
     set_max_pixels(max_pixels or project_max_pixels(Path(root)))
     paths = ingest.IngestPaths.under(root, inbox=inbox, target=target, quarantine=quarantine)
     try:
         report = ingest.ingest_inbox(paths, min_age_seconds=min_age_seconds,
-                                     orphan_grace_seconds=orphan_grace_seconds, run_step=_as_task)
+                                     orphan_grace_seconds=orphan_grace_seconds, run_step=_as_task,
+                                     track=functools.partial(ingest.track_with_dvc, root=root) if track else None)
     except ingest.IngestBusyError as busy:
         logger.warning("%s; this run does nothing", busy)
         return {"accepted": 0, "recovered": 0, "quarantined": 0, "waiting": 0, "pair_ids": [], "busy": True,
@@ -135,6 +163,8 @@ def ingest_flow(
                "quarantined": len(report.quarantined), "waiting": len(report.waiting), "pair_ids": new,
                "busy": False, "resumed": [],
                "dvc": track_ingested(root, target, push) if track else {"tracked": [], "pushed": False, "ok": True}}
+    if new:
+        emit_pairs_added(target, new, pipeline_started=run_pipeline)
     if new and run_pipeline:
         logger.info("%d new pairs in %s: starting the pipeline", len(new), paths.target)
         refresh = list(DEFAULT_REFRESH if refresh_stages is None else refresh_stages)
@@ -149,6 +179,8 @@ def ingest_flow(
             summary["resumed"] = stale
         else:
             logger.info("nothing new in %s and the pipeline is up to date", paths.inbox)
+    elif new:
+        logger.info("%d new pairs in %s (the pipeline is not started: run_pipeline is off)", len(new), paths.target)
     else:
         logger.info("nothing new in %s", paths.inbox)
     return summary
@@ -165,14 +197,14 @@ def project_max_pixels(root: Path) -> int:
 def main(argv: list[str] | None = None) -> None:
     """Command line: run the ingest flow once."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--root", default=".", help="project root (default: .)")
+    parser.add_argument("--root", type=existing_dir, default=".", help="project root, an existing folder (default: .)")
     parser.add_argument("--inbox", default="data/inbox")
     parser.add_argument("--target", default="data/ingested")
     parser.add_argument("--quarantine", default="data/quarantine")
     parser.add_argument("--no-pipeline", action="store_true", help="do not start the pipeline afterwards")
     parser.add_argument("--no-track", action="store_true", help="do not `dvc add` the ingested pairs")
     parser.add_argument("--push", action="store_true", help="`dvc push` the ingested pairs after adding them")
-    parser.add_argument("--max-pixels", type=int, default=None,
+    parser.add_argument("--max-pixels", type=positive_int, default=None,
                         help="quarantine a pair above this many pixels (default: common.max_pixels of params.yaml)")
     args = parser.parse_args(argv)
     with api_session():

@@ -17,8 +17,10 @@ from typing import Any
 from prefect import flow, get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 
+from flows import run_records
 from flows.api_server import api_session
 from flows.artifacts import publish_pipeline_artifacts
+from flows.cli_args import existing_dir
 from flows.dvc_stages import SKIPPED_MARK, StageFailedError, run_dvc, stage_order
 
 DEFAULT_METRICS = ("metrics/iterate.json", "metrics/evaluate.json", "metrics/mono.json")
@@ -73,6 +75,7 @@ def pipeline_flow(
     Raises :class:`StageFailedError` after the artifacts are written when a stage fails for good.
     """
     logger = get_run_logger()
+    run_records.claim()
     order = stage_order(root, targets)
     forced = set(force or ())
     if forced - set(order):
@@ -104,7 +107,8 @@ def pipeline_flow(
 def main(argv: list[str] | None = None) -> None:
     """Command line: run the pipeline flow once."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--root", default=".", help="the DVC project (default: .)")
+    parser.add_argument("--root", type=existing_dir, default=".",
+                        help="the DVC project, an existing folder (default: .)")
     parser.add_argument("--target", action="append", dest="targets", help="stage to reproduce (repeatable)")
     parser.add_argument("--force", action="append", help="stage to run even if DVC finds it current (repeatable)")
     parser.add_argument("--retries", type=int, default=1, help="retries of a failed stage (default: 1)")

@@ -2,7 +2,8 @@
 pipeline and the sharded prediction on demand (start them from the UI or ``prefect deployment run``).
 
 ``prefect.yaml`` is the one definition of the deployments (names, entrypoints, tags, parameters,
-schedules, concurrency); ``prefect deploy --all`` reads the same file for a work pool. The flags
+schedules, concurrency, triggers); ``prefect deploy --all`` reads the same file for a work pool. The
+pipeline deployment's trigger starts it when an ingest emits ``ucfnet.ingest.pairs-added``. The flags
 below override the scheduled deployment's schedule and a few parameters for this process only.
 
 Needs a Prefect server (docs/prefect.md). From the repository root::
@@ -20,22 +21,32 @@ from typing import Any
 
 import yaml
 from prefect import serve
+from prefect.events import DeploymentTriggerTypes
+from pydantic import TypeAdapter
 
 from flows.api_server import api_session
+from flows.cli_args import cron, existing_dir, existing_file, positive_float
 
 PREFECT_YAML = Path(__file__).resolve().parents[1] / "prefect.yaml"
 
+#: validates a ``triggers:`` entry of prefect.yaml as ``prefect deploy`` does (``type`` defaults to event)
+TRIGGER = TypeAdapter(DeploymentTriggerTypes)
+
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    """The command line; a wrong value is one argparse error (exit 2), before any server starts."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].replace("\n", " "))
     when = parser.add_mutually_exclusive_group()
-    when.add_argument("--cron", default=None, help="schedule of the scheduled deployment, cron syntax"
+    when.add_argument("--cron", type=cron, default=None, help="schedule of the scheduled deployment, cron syntax"
                       " (default: prefect.yaml's)")
-    when.add_argument("--interval", type=float, default=None, help="schedule: every N seconds instead")
-    parser.add_argument("--root", default=None, help="project root the flows work in (default: prefect.yaml's)")
-    parser.add_argument("--no-pipeline", action="store_true", help="ingest only; do not start adaptation rounds")
+    when.add_argument("--interval", type=positive_float, default=None, help="schedule: every N seconds instead")
+    parser.add_argument("--root", type=existing_dir, default=None,
+                        help="project root the flows work in, an existing folder (default: prefect.yaml's)")
+    parser.add_argument("--no-pipeline", action="store_true", help="ingest only; do not start adaptation rounds"
+                        " (neither from the ingest nor by the pipeline's trigger)")
     parser.add_argument("--min-age", type=float, default=None, help="seconds an inbox file must be untouched")
-    parser.add_argument("--spec", type=Path, default=PREFECT_YAML, help="the deployments file (prefect.yaml)")
+    parser.add_argument("--spec", type=existing_file, default=PREFECT_YAML,
+                        help="the deployments file (prefect.yaml)")
     return parser.parse_args(argv)
 
 
@@ -52,6 +63,13 @@ def _schedule(spec: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
         return {"cron": args.cron}
     schedule = spec["schedules"][0]
     return {"cron": schedule["cron"]} if "cron" in schedule else {"interval": timedelta(seconds=schedule["interval"])}
+
+
+def triggers(spec: dict[str, Any]) -> list[Any]:
+    """The deployment's ``triggers:`` as Prefect trigger objects, named as ``prefect deploy`` names
+    unnamed ones (``<deployment>__automation_<i>``)."""
+    return [TRIGGER.validate_python({"name": f"{spec['name']}__automation_{i}", **entry})
+            for i, entry in enumerate(spec.get("triggers") or [], start=1)]
 
 
 def build_deployments(args: argparse.Namespace) -> list[Any]:
@@ -71,6 +89,8 @@ def build_deployments(args: argparse.Namespace) -> list[Any]:
         extra = _schedule(spec, args) if spec.get("schedules") else {}
         if spec.get("concurrency_limit") is not None:
             extra["concurrency_limit"] = spec["concurrency_limit"]
+        if not args.no_pipeline:
+            extra["triggers"] = triggers(spec)
         deployments.append(flow.to_deployment(
             name=spec["name"], description=spec.get("description"), tags=spec.get("tags"),
             parameters=parameters, **extra,

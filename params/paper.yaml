@@ -55,7 +55,7 @@ pretrain:
   mish_epochs: 15
   refine_epochs: 20
   refine_lr: 0.0001
-  mish_milestones: [0.6667, 0.8, 0.9333]   # lr halved after epochs 10, 12, 14 of the 15 Mish epochs
+  mish_milestones: []   # the paper states no pre-training decay (its halving at epochs 10, 12, 14 of 15 is the area net's)
   loss_weights: {stage3: 0.5, stage2: 0.7, stage1: 1.0, refined: 1.0}
   checkpoint_every: 100
   num_workers: 0

@@ -54,6 +54,12 @@ def initial_model(params: Params) -> UCFNet:
     return stereo
 
 
+def init_steps(params: Params) -> int:
+    """The pre-training steps already in ``pretrain.init_checkpoint`` (its card's; 0 without one)."""
+    path = params.pretrain.init_checkpoint
+    return 0 if path is None else int(load_checkpoint(path).meta.get("steps", 0))
+
+
 def main() -> None:
     ctx = start_stage("pretrain", trains=True)
     params, model_params, train_params = ctx.params, ctx.params.model, ctx.params.pretrain
@@ -68,9 +74,11 @@ def main() -> None:
                                 train_params.num_workers),
         checkpoint=resume, live_dir=out_dir / "live",
     )
-    save_checkpoint(out_dir / "model.pt", stereo=model.cpu(), meta={"stage": "pretrain", "steps": result.global_step})
+    before = init_steps(params)
+    save_checkpoint(out_dir / "model.pt", stereo=model.cpu(),
+                    meta={"stage": "pretrain", "steps": before + result.global_step})
     write_json(METRICS / "pretrain.json", {
-        "steps": result.global_step, "final_loss": result.final_loss, "n_pairs": len(pairs),
+        "steps": result.global_step, "init_steps": before, "final_loss": result.final_loss, "n_pairs": len(pairs),
         "scenes": train_params.scenes,
         "init_sha256": None if train_params.init_checkpoint is None else file_checksum(train_params.init_checkpoint),
     })

@@ -98,3 +98,84 @@ def test_evaluate_without_any_valid_ground_truth_fails_and_writes_nothing(checkp
     assert code == 2
     assert "no valid ground-truth pixel" in capsys.readouterr().err
     assert not report.exists()
+
+
+@pytest.fixture
+def read_only(tmp_path: Path):
+    """A read-only folder: a real read-only tmpfs where the machine allows a mount, else mode 0555."""
+    import os
+    import subprocess
+
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    mounted = os.geteuid() == 0 and subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(folder)], capture_output=True).returncode == 0
+    if not mounted:
+        if os.geteuid() == 0:
+            pytest.skip("root without mount: permissions cannot make a folder read-only")
+        folder.chmod(0o555)
+    yield folder
+    if mounted:
+        subprocess.run(["umount", str(folder)], check=True)
+    else:
+        folder.chmod(0o755)
+
+
+def _one_error_line(capsys, *expected: str) -> str:
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    for text in expected:
+        assert text in err, err
+    return err
+
+
+def test_file_system_faults_are_one_clear_line(checkpoint: Path, tmp_path: Path, read_only: Path, capsys) -> None:
+    _scene(tmp_path / "mb" / "scene")
+    left, right = str(tmp_path / "mb" / "scene" / "im0.png"), str(tmp_path / "mb" / "scene" / "im1.png")
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    infer = ["infer", "--checkpoint", str(checkpoint), left, right, "--device", "cpu", "--out"]
+    evaluate = ["evaluate", "--checkpoint", str(checkpoint), "--dataset", f"middlebury:{tmp_path / 'mb'}",
+                "--device", "cpu", "--json"]
+    export = ["export", "--checkpoint", str(checkpoint), "--height", "37", "--width", "70"]
+    cases = [
+        ([*infer, str(read_only / "out")], ["ro/out", "not writable"]),
+        ([*infer, str(a_file / "out")], ["a_file", "not a folder"]),
+        ([*evaluate, str(read_only / "m.json")], ["ro/m.json", "not writable"]),
+        ([*evaluate, str(tmp_path)], [str(tmp_path), "is a directory"]),
+        ([*evaluate, str(a_file / "m.json")], ["a_file", "not a folder"]),
+        ([*export, str(read_only / "m.onnx")], ["ro/m.onnx", "not writable"]),
+        ([*export, str(tmp_path)], [str(tmp_path), "is a directory"]),
+        (["export", "--checkpoint", str(checkpoint), "--height", "100000", "--width", "100000",
+          str(tmp_path / "big.onnx")], ["--height 100000 --width 100000", "exceeds the pixel limit"]),
+        (["export", "--checkpoint", str(checkpoint), "--height", "40", "--width", "64", "--check", left, right,
+          str(tmp_path / "m.onnx")], ["im0.png", "70x37", "--width 64 --height 40"]),
+    ]
+    for argv, expected in cases:
+        assert main(argv) == 2, argv
+        _one_error_line(capsys, *expected)
+    assert not list(read_only.iterdir()) and not (tmp_path / "m.onnx").exists()
+
+
+def test_an_os_error_nothing_foresaw_is_one_line(checkpoint: Path, tmp_path: Path, capsys, monkeypatch) -> None:
+    import errno
+
+    from ucfnet.evaluation import scoring
+
+    def full_disk(self, path):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    _scene(tmp_path / "mb" / "scene")
+    monkeypatch.setattr(scoring.EvaluationResult, "to_json", full_disk)
+    code = main(["evaluate", "--checkpoint", str(checkpoint), "--dataset", f"middlebury:{tmp_path / 'mb'}",
+                 "--device", "cpu", "--json", str(tmp_path / "m.json")])
+    assert code == 2
+    _one_error_line(capsys, "m.json: No space left on device")
+
+
+def test_a_directory_given_as_an_image_is_named_a_directory(checkpoint: Path, tmp_path: Path, capsys) -> None:
+    _scene(tmp_path / "scene")
+    code = main(["infer", "--checkpoint", str(checkpoint), str(tmp_path / "scene"),
+                 str(tmp_path / "scene" / "im1.png"), "--out", str(tmp_path / "out"), "--device", "cpu"])
+    assert code == 2
+    _one_error_line(capsys, "scene: is a directory")

@@ -141,13 +141,17 @@ def test_batch_size_is_global_under_torchrun(monkeypatch: pytest.MonkeyPatch) ->
     assert LoopOptions.from_params(CommonParams(), 6).batch_size == 6
 
 
-def test_paper_schedule_halves_the_lr_in_the_mish_phase_only() -> None:
+def test_paper_schedule_halves_the_lr_of_the_area_net_only() -> None:
+    """The paper's "down-scaled by 2 after epochs 10, 12, 14" is stated for the area net's 15 epochs;
+    it states no decay for pre-training, so the paper profile's Mish phase keeps its rate."""
     from ucfnet.training.schedules import PretrainSchedule, milestone_steps
 
-    paper = load_params(ROOT / "params" / "paper.yaml").pretrain
-    schedule = PretrainSchedule.from_params(paper, n_items=16, refinement=True)  # one step an epoch
+    paper = load_params(ROOT / "params" / "paper.yaml")
+    schedule = PretrainSchedule.from_params(paper.pretrain, n_items=16, refinement=True)  # one step an epoch
     assert (schedule.relu_steps, schedule.mish_steps) == (20, 15)
-    assert milestone_steps(schedule.mish_steps, schedule.mish_milestones) == [10, 12, 14]
+    assert schedule.mish_milestones == ()
+    assert paper.area_net.epochs == 15
+    assert milestone_steps(paper.area_net.epochs, paper.area_net.milestones) == [10, 12, 14]
 
 
 def test_mono_labels_default_to_the_final_round_and_take_a_filter_with_its_threshold(default_params: dict) -> None:

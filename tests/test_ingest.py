@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import os
+import shutil
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -97,9 +100,11 @@ def test_accepts_good_and_quarantines_bad(paths: IngestPaths, tmp_path: Path) ->
     assert "'..'" in reasons["left/a..b.png"] and "dot" in reasons["right/.hidden.png"]
     assert "symbolic link" in reasons["left/link.png"]
     assert "no right image" in reasons["left/orphan.png"]
-    # the link itself was moved, its target never touched or copied
-    moved_link = [p for p in (paths.quarantine / "left").iterdir() if p.is_symlink()]
-    assert len(moved_link) == 1 and outside.is_file()
+    # the link is kept inert: a note naming its target, no live link to an outside file; the target
+    # is never touched or copied
+    assert not [p for p in paths.quarantine.rglob("*") if p.is_symlink()] and outside.is_file()
+    [note] = (paths.quarantine / "left").glob(f"*{ingest.LINK_NOTE_SUFFIX}")
+    assert str(outside) in note.read_text() and outside.read_bytes() not in note.read_bytes()
     # no quarantine file carries its inbox name
     assert not any(p.name in reasons for p in paths.quarantine.rglob("*.png"))
     assert _inbox_files(paths) == ["left/fresh.png"] and report.waiting == ["left/fresh.png"]
@@ -233,3 +238,59 @@ def test_a_pair_over_the_pixel_limit_is_quarantined_with_the_reason(paths: Inges
     reasons = {q.inbox_file: q.reason for q in report.quarantined}
     assert sorted(reasons) == ["left/big.png", "right/big.png"]
     assert reasons and all("64.0 MP exceeds the pixel limit of 16.0 MP" in reason for reason in reasons.values())
+
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _dvc_project(root: Path, gitignore: str) -> None:
+    """A git + DVC project whose .gitignore is ``gitignore`` (the repository's shipped one)."""
+    env = {**os.environ, "DVC_NO_ANALYTICS": "1"}
+    subprocess.run(["git", "init", "-q"], cwd=root, check=True)
+    subprocess.run([sys.executable, "-m", "dvc", "init", "-q"], cwd=root, check=True, env=env)
+    (root / ".gitignore").write_text(gitignore)
+
+
+def _git_ignored(root: Path, relative: str) -> bool:
+    return subprocess.run(["git", "check-ignore", "-q", relative], cwd=root).returncode == 0
+
+
+def test_the_shipped_gitignore_lets_dvc_track_the_ingested_pairs(tmp_path: Path) -> None:
+    import functools
+
+    _dvc_project(tmp_path, (REPO / ".gitignore").read_text())
+    paths = IngestPaths.under(tmp_path)
+    _good_inbox(paths, 2)
+    report = ingest_inbox(paths, min_age_seconds=0, track=functools.partial(ingest.track_with_dvc, root=tmp_path))
+    assert len(report.accepted) == 2 and _inbox_files(paths) == []
+    for name in ingest.DVC_TRACKED:
+        assert (paths.target / f"{name}.dvc").is_file()
+        assert not _git_ignored(tmp_path, f"data/ingested/{name}.dvc")  # committable beside the data
+        assert _git_ignored(tmp_path, f"data/ingested/{name}")  # the data itself stays out of git
+    # and DVC itself finds them (its git-ignore check once skipped data/): a lost copy comes back
+    # from a plain `dvc checkout`, as from a plain `dvc pull` in a clone
+    kept = sorted(p.name for p in (paths.target / "left").iterdir())
+    shutil.rmtree(paths.target / "left")
+    subprocess.run([sys.executable, "-m", "dvc", "checkout", "-q"], cwd=tmp_path, check=True,
+                   env={**os.environ, "DVC_NO_ANALYTICS": "1"})
+    assert sorted(p.name for p in (paths.target / "left").iterdir()) == kept
+
+
+def test_a_failed_dvc_add_is_an_error_with_dvcs_reason_and_keeps_the_inbox(tmp_path: Path) -> None:
+    import functools
+
+    # the .gitignore as it shipped before: every .dvc file in data/ingested is git-ignored
+    shipped = (REPO / ".gitignore").read_text()
+    _dvc_project(tmp_path, shipped.replace("!/data/ingested/*.dvc\n", ""))
+    paths = IngestPaths.under(tmp_path)
+    _good_inbox(paths, 2)
+    track = functools.partial(ingest.track_with_dvc, root=tmp_path)
+    with pytest.raises(IngestError, match="is git-ignored") as failure:
+        ingest_inbox(paths, min_age_seconds=0, track=track)
+    assert "dvc add data/ingested/left" in str(failure.value) and "\n" not in str(failure.value)
+    assert len(_inbox_files(paths)) == 4  # nothing lost: the inbox copies stay
+    assert len(ingest.read_ingested(paths)) == 2
+    (tmp_path / ".gitignore").write_text(shipped)  # fixed: the next run finishes the batch
+    report = ingest_inbox(paths, min_age_seconds=0, track=track)
+    assert len(report.recovered) == 2 and _inbox_files(paths) == []
+    assert (paths.target / "left.dvc").is_file() and not paths.journal.exists()

@@ -1,8 +1,10 @@
-"""The ``ucfnet`` console script: ``infer``, ``evaluate``, ``seeds``, ``import-cfnet`` and ``export``."""
+"""The ``ucfnet`` console script: ``infer``, ``evaluate``, ``seeds``, ``results``, ``import-cfnet`` and ``export``."""
 
 from __future__ import annotations
 
 import argparse
+import functools
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -19,21 +21,68 @@ def _runtime(args: argparse.Namespace) -> None:
     set_precision(args.precision)
 
 
+def _writable_location(path: Path, flag: str) -> None:
+    """Refuse ``path`` before any work when its nearest existing folder cannot take it."""
+    ancestor = path.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise InputFileError(f"{flag} {path}: {ancestor} is not a folder, so nothing can be written there")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise InputFileError(f"{flag} {path}: {ancestor} is not writable (read-only or no permission)")
+
+
+def _output_file(path: Path, flag: str) -> None:
+    """Refuse an output file path that is a folder or cannot be written, before any work."""
+    if path.is_dir():
+        raise InputFileError(f"{flag} {path}: is a directory (expected the file to write)")
+    _writable_location(path, flag)
+
+
+def _output_folder(path: Path, flag: str) -> None:
+    """Refuse an output folder path that is a file or cannot be written, before any work."""
+    if path.exists() and not path.is_dir():
+        raise InputFileError(f"{flag} {path}: exists and is not a directory (infer writes a folder of maps)")
+    _writable_location(path / "disparity.pfm", flag)
+
+
 def _infer(args: argparse.Namespace) -> None:
+    _runtime(args)
+    _output_folder(args.out, "--out")
+    if args.dataset is not None:
+        _infer_dataset(args)
+        return
     from ucfnet.inference.predictor import infer_to_directory
 
-    _runtime(args)
-    if args.out.exists() and not args.out.is_dir():
-        raise InputFileError(f"--out {args.out}: exists and is not a directory (infer writes a folder of maps)")
     written = infer_to_directory(args.checkpoint, args.left, args.right, args.out, device=args.device)
     for name, path in written.items():
         print(f"{name:>18}: {path}")
+
+
+def _infer_dataset(args: argparse.Namespace) -> None:
+    from ucfnet.inference.folder import infer_folder
+
+    run = infer_folder(args.checkpoint, args.dataset, args.out, args.data_root, device=args.device)
+    print(f"{args.dataset}: {len(run.written)} pairs written, {len(run.skipped)} skipped (already complete)"
+          f" in {run.seconds:.1f} s ({run.pairs_per_second:.2f} pairs/s); record {run.record_path}")
+
+
+def _check_infer_inputs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """One pair (LEFT RIGHT) or one dataset (--dataset), exactly one of them: else an argparse error."""
+    given = [name for name in ("left", "right") if getattr(args, name) is not None]
+    if args.dataset is not None and given:
+        parser.error("give either LEFT RIGHT (one pair) or --dataset SPEC (every pair of a dataset), not both")
+    if args.dataset is None and len(given) < 2:
+        parser.error("RIGHT is missing: one pair needs LEFT and RIGHT" if given else
+                     "give LEFT RIGHT (one pair) or --dataset SPEC (every pair of a dataset)")
 
 
 def _evaluate(args: argparse.Namespace) -> None:
     from ucfnet.evaluation.scoring import evaluate_checkpoint, format_metrics_table
 
     _runtime(args)
+    if args.json is not None:
+        _output_file(args.json, "--json")
     result = evaluate_checkpoint(
         args.checkpoint, args.dataset, args.data_root, device=args.device, non_occluded=args.non_occluded,
         exclude_beyond_max_disp=args.exclude_beyond_max_disp,
@@ -50,8 +99,9 @@ def _evaluate(args: argparse.Namespace) -> None:
 def _seeds(args: argparse.Namespace) -> None:
     import json
 
-    from ucfnet.evaluation.seeds import experiments_from_exp_show, run_exp_show, seed_report
+    from ucfnet.evaluation.seeds import experiments_from_exp_show, run_exp_show, seed_report, seeds_payload
     from ucfnet.io.atomic import atomic_write_text
+    from ucfnet.io.jsonio import write_json
 
     if args.exp_show is None:
         payload = run_exp_show()
@@ -71,6 +121,20 @@ def _seeds(args: argparse.Namespace) -> None:
     if args.out is not None:
         atomic_write_text(args.out, report)
         print(f"written to {args.out}")
+    if args.json is not None:
+        write_json(args.json, seeds_payload(experiments))
+        print(f"written to {args.json}")
+
+
+def _results(args: argparse.Namespace) -> None:
+    from ucfnet.evaluation.results_tables import DOCUMENTS, stale_documents
+
+    stale = stale_documents(args.root, write=not args.check)
+    if args.check and stale:
+        raise InputFileError(f"generated results tables differ from the committed metrics in {', '.join(stale)};"
+                             " run `ucfnet results` to regenerate them")
+    verb = "rewritten" if stale else "up to date"
+    print(f"{', '.join(stale) if stale else ', '.join(DOCUMENTS)}: {verb}")
 
 
 def _import_cfnet(args: argparse.Namespace) -> None:
@@ -83,13 +147,16 @@ def _import_cfnet(args: argparse.Namespace) -> None:
 def _export(args: argparse.Namespace) -> None:
     from ucfnet.data.formats import read_image
     from ucfnet.interop.onnx_export import export_onnx, onnx_session, run_onnx
+    from ucfnet.io.pixel_limit import set_max_pixels
 
-    if args.out.exists() and args.out.is_dir():
-        raise InputFileError(f"{args.out}: is a directory (expected the .onnx file to write)")
+    set_max_pixels(args.max_pixels)
+    _output_file(args.out, "export")
+    check_left, check_right = args.check
+    if check_left is not None:
+        _check_pair_size(check_left, check_right, args.height, args.width)
     result = export_onnx(args.checkpoint, args.out, args.height, args.width, with_area=args.area)
     print(f"{result.path}: ONNX opset {result.opset}, {result.size_bytes / 2**20:.1f} MiB, inputs left, right"
           f" (1x3x{result.height}x{result.width} float32 RGB in [0, 1]), outputs {', '.join(result.outputs)}")
-    check_left, check_right = args.check
     if check_left is not None:
         import numpy as np
         import torch
@@ -103,6 +170,17 @@ def _export(args: argparse.Namespace) -> None:
             reference = predict_pair(load_checkpoint(args.checkpoint), left, right, "cpu")
         delta = float(np.abs(onnx_out["disparity"] - reference.disparity).max())
         print(f"onnxruntime vs PyTorch on {check_left.name}: max |Δ disparity| {delta:.2e} px")
+
+
+def _check_pair_size(left: Path, right: Path, height: int, width: int) -> None:
+    """Refuse a --check pair that is not of the graph's fixed size, before exporting."""
+    from ucfnet.data.formats import image_size
+
+    for path in (left, right):
+        size = image_size(path)
+        if size != (height, width):
+            raise InputFileError(f"--check {path}: {size[1]}x{size[0]} pixels, but the graph is fixed to"
+                                 f" --width {width} --height {height} (export at the pair's size)")
 
 
 def _positive_int(text: str) -> int:
@@ -124,17 +202,24 @@ def _runtime_arguments(parser: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for tests and docs)."""
+    from ucfnet.io.pixel_limit import DEFAULT_MAX_PIXELS
+
     parser = argparse.ArgumentParser(prog="ucfnet", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    infer = sub.add_parser("infer", help="disparity and uncertainty maps for one stereo pair")
+    infer = sub.add_parser("infer", help="disparity and uncertainty maps for one stereo pair or a whole dataset",
+                           usage="%(prog)s --checkpoint CKPT (LEFT RIGHT | --dataset SPEC) --out DIR [options]")
     infer.add_argument("--checkpoint", required=True, type=Path, help="a ucfnet checkpoint (.pt)")
-    infer.add_argument("left", type=Path, help="left image")
-    infer.add_argument("right", type=Path, help="right image")
+    infer.add_argument("left", type=Path, nargs="?", default=None, help="left image (one pair)")
+    infer.add_argument("right", type=Path, nargs="?", default=None, help="right image (one pair)")
+    infer.add_argument("--dataset", default=None,
+                       help="instead of one pair, every pair of a dataset spec (pairs:DIR, middlebury:DIR, eth3d:DIR,"
+                            " kitti2015:DIR, …, a built-in name), one sub-folder a pair; resumable")
+    infer.add_argument("--data-root", type=Path, default=Path("data"), help="where built-in datasets live")
     infer.add_argument("--out", required=True, type=Path, help="output folder")
     infer.add_argument("--device", default="auto", help="auto, cpu or cuda:N (default: auto)")
     _runtime_arguments(infer)
-    infer.set_defaults(run=_infer)
+    infer.set_defaults(run=_infer, check_inputs=functools.partial(_check_infer_inputs, infer))
 
     evaluate = sub.add_parser("evaluate", help="EPE, D1, bad-1/2/3 of a checkpoint on a labelled dataset")
     evaluate.add_argument("--checkpoint", required=True, type=Path, help="a ucfnet checkpoint (.pt)")
@@ -159,7 +244,15 @@ def build_parser() -> argparse.ArgumentParser:
     seeds.add_argument("--out", type=Path, default=None, help="also write the markdown tables here")
     seeds.add_argument("--names", nargs="+", default=None,
                        help="only these experiments (e.g. leave out one that ran a single stage)")
+    seeds.add_argument("--json", type=Path, default=None,
+                       help="also write the figures as JSON (metrics/seeds.json: the README tables' seeds)")
     seeds.set_defaults(run=_seeds)
+
+    results = sub.add_parser("results", help="regenerate the results tables of the README and docs from metrics/")
+    results.add_argument("--check", action="store_true",
+                         help="change nothing; fail when a generated table differs from the committed files")
+    results.add_argument("--root", type=Path, default=Path("."), help="the project root (default: .)")
+    results.set_defaults(run=_results)
 
     cfnet = sub.add_parser("import-cfnet", help="a ucfnet checkpoint from a published CFNet checkpoint (SceneFlow)")
     cfnet.add_argument("checkpoint", type=Path, help="the CFNet checkpoint (a .ckpt with a 'model' state dict)")
@@ -176,6 +269,8 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--check", nargs=2, type=Path, default=(None, None), metavar=("LEFT", "RIGHT"),
                         help="compare onnxruntime with PyTorch on this pair (of the graph's size)")
     export.add_argument("out", type=Path, help="the .onnx file to write")
+    export.add_argument("--max-pixels", type=_positive_int, default=DEFAULT_MAX_PIXELS,
+                        help=f"refuse a graph above this many pixels (default: {DEFAULT_MAX_PIXELS})")
     export.set_defaults(run=_export)
     return parser
 
@@ -183,12 +278,23 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; user-caused errors print one line and return exit code 2."""
     args = build_parser().parse_args(argv)
+    if hasattr(args, "check_inputs"):
+        args.check_inputs(args)
     try:
         args.run(args)
     except UCFNetError as exc:
         print(f"ucfnet {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a file-system fault the checks above could not foresee (a full disk, say)
+        print(f"ucfnet {args.command}: error: {_os_error_line(exc)}", file=sys.stderr)
+        return 2
     return 0
+
+
+def _os_error_line(exc: OSError) -> str:
+    """``PATH: reason`` of a file-system error, on one line."""
+    reason = exc.strerror or str(exc)
+    return f"{exc.filename}: {reason}" if exc.filename else reason
 
 
 if __name__ == "__main__":

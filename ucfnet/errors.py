@@ -23,3 +23,7 @@ class CheckpointError(UCFNetError, ValueError):
 
 class InvalidInputError(UCFNetError, ValueError):
     """A tensor or array argument has the wrong shape, dtype or range, or a numeric argument is out of range."""
+
+
+class StageBusyError(UCFNetError, RuntimeError):
+    """Another process is already running the same pipeline stage (its lock names the holder)."""

@@ -27,6 +27,8 @@ import hashlib
 import json
 import os
 import shutil
+import subprocess
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
@@ -55,7 +57,15 @@ from ucfnet.io.tables import write_rows
 
 JOURNAL_VERSION = 1
 
+#: what a DVC-tracked ingest keeps under DVC inside the target folder (each with its own ``.dvc``
+#: file, so the folder itself exists in every clone)
+DVC_TRACKED = ("left", "right", "manifest.parquet")
+
 T = TypeVar("T")
+
+#: called on the target once a batch is placed and recorded, before the inbox copies are removed
+#: (:func:`track_with_dvc`); an exception it raises keeps the inbox copies and the journal
+Tracker = Callable[[IngestPaths], Any]
 
 
 
@@ -209,13 +219,19 @@ def append_manifest(paths: IngestPaths, pairs: Sequence[StagedPair]) -> None:
     write_rows(rows, INGESTED_SCHEMA, paths.manifest)
 
 
-def commit_pairs(paths: IngestPaths, accepted: Sequence[StagedPair]) -> list[IngestedPair]:
-    """Journal, place, record and clean up a validated batch; safe to call again after a crash."""
+def commit_pairs(
+    paths: IngestPaths, accepted: Sequence[StagedPair], track: Tracker | None = None,
+) -> list[IngestedPair]:
+    """Journal, place, record, ``track`` and clean up a validated batch; safe to call again after a
+    crash. The inbox copies are removed only after ``track`` returned, so a failed ``dvc add``
+    loses nothing (the journal stays, and the next run retries)."""
     if not accepted:
         return []
     write_journal(paths, accepted)
     placed = [pair for pair in accepted if _place(paths, pair)]
     append_manifest(paths, placed)
+    if track is not None and placed:
+        track(paths)
     for pair in placed:
         _remove_from_inbox(paths, pair)
     for pair in accepted:
@@ -228,10 +244,10 @@ def commit_pairs(paths: IngestPaths, accepted: Sequence[StagedPair]) -> list[Ing
     ]
 
 
-def recover(paths: IngestPaths) -> list[IngestedPair]:
+def recover(paths: IngestPaths, track: Tracker | None = None) -> list[IngestedPair]:
     """Finish the batch of an interrupted run (if any) and drop stale staging copies."""
     pending = read_journal(paths)
-    recovered = commit_pairs(paths, pending)
+    recovered = commit_pairs(paths, pending, track)
     if paths.journal.is_file():  # a journal of an empty batch
         paths.journal.unlink()
     if paths.staging.is_dir():
@@ -239,17 +255,61 @@ def recover(paths: IngestPaths) -> list[IngestedPair]:
     return recovered
 
 
+# -------------------------------------------------------------------------------------- track
+
+
+def _dvc_reason(output: str) -> str:
+    lines = [line.strip() for line in output.splitlines() if line.strip()]
+    errors = [line for line in lines if line.startswith("ERROR")]
+    return " ".join((errors or lines)[-3:]) or "no output"
+
+
+def track_with_dvc(paths: IngestPaths, root: str | os.PathLike[str]) -> list[str]:
+    """``dvc add`` the target's pairs and manifest (:data:`DVC_TRACKED`) in the DVC project ``root``
+    and return what was added; outside a DVC project nothing is tracked. A failed ``dvc add`` is an
+    :class:`IngestError` carrying DVC's own reason."""
+    root = Path(root)
+    present = [paths.target / name for name in DVC_TRACKED if (paths.target / name).exists()]
+    if not (root / ".dvc").is_dir() or not present:
+        return []
+    targets = [os.path.relpath(path, root) for path in present]
+    result = subprocess.run(
+        [sys.executable, "-m", "dvc", "add", *targets], cwd=root, capture_output=True, text=True,
+        errors="replace", env={**os.environ, "DVC_NO_ANALYTICS": "1"}, check=False,
+    )
+    if result.returncode != 0:
+        raise IngestError(
+            f"dvc add {' '.join(targets)} failed in {root} (exit {result.returncode}):"
+            f" {_dvc_reason(result.stdout + result.stderr)}; the pairs are in {paths.target} but not under"
+            f" DVC, their inbox copies are kept and the next run retries"
+        )
+    return targets
+
+
 # --------------------------------------------------------------------------------- quarantine
 
 
-def _quarantine_name(rejection: Rejection) -> str:
+#: the suffix of the note that stands in quarantine for an inbox entry that was a symbolic link
+LINK_NOTE_SUFFIX = ".symlink.txt"
+
+
+def _quarantine_name(rejection: Rejection, is_link: bool) -> str:
     # Derived from the entry's identity (not its name alone), so a rerun after a crash picks the
     # same destination and its row is not duplicated.
     key = f"{rejection.side}/{printable(rejection.name)}|{rejection.stamp.size}|{rejection.stamp.mtime_ns}"
     key += f"|{rejection.stamp.inode}"
     digest = hashlib.sha256(key.encode("utf-8")).hexdigest()[:20]
+    if is_link:
+        return f"{digest}{LINK_NOTE_SUFFIX}"
     suffix = Path(rejection.name).suffix.lower()
     return f"{digest}{suffix if suffix in IMAGE_SUFFIXES else ''}"
+
+
+def _quarantine_link(source: Path, destination: Path) -> None:
+    """Keep a rejected symbolic link inert: a note naming its target replaces it (never followed)."""
+    atomic_write_text(destination, f"an inbox entry that was a symbolic link to {printable(os.readlink(source))};"
+                                   " the link was removed, its target never read\n")
+    source.unlink()
 
 
 def quarantine(paths: IngestPaths, rejections: Sequence[Rejection]) -> list[QuarantinedFile]:
@@ -258,7 +318,8 @@ def quarantine(paths: IngestPaths, rejections: Sequence[Rejection]) -> list[Quar
         return []
     moves = []
     for rejection in rejections:
-        relative = Path(rejection.side) / _quarantine_name(rejection)
+        is_link = os.path.islink(paths.inbox / rejection.side / rejection.name)
+        relative = Path(rejection.side) / _quarantine_name(rejection, is_link)
         moves.append((rejection, relative))
     rows = read_rows(paths.rejected_table, QUARANTINE_SCHEMA, "rejected-files")
     present = {row["file"] for row in rows}
@@ -279,7 +340,10 @@ def quarantine(paths: IngestPaths, rejections: Sequence[Rejection]) -> list[Quar
         except FileNotFoundError:
             current = None
         if current == rejection.stamp:
-            os.replace(source, destination)  # renames the link itself, not its target
+            if os.path.islink(source):
+                _quarantine_link(source, destination)
+            else:
+                os.replace(source, destination)
         if os.path.lexists(destination):
             done.append(QuarantinedFile(f"{rejection.side}/{printable(rejection.name)}", destination,
                                         rejection.reason))
@@ -325,10 +389,11 @@ def exclusive(paths: IngestPaths) -> Iterator[None]:
 
 def ingest_inbox(
     paths: IngestPaths, *, min_age_seconds: float = 5.0, orphan_grace_seconds: float = 3600.0,
-    run_step: Callable[[Callable[..., Any]], Callable[..., Any]] = _direct,
+    run_step: Callable[[Callable[..., Any]], Callable[..., Any]] = _direct, track: Tracker | None = None,
 ) -> IngestReport:
     """One ingest run: recover, scan, validate, commit, quarantine, holding the target's lock
-    (:class:`IngestBusyError` when another run holds it).
+    (:class:`IngestBusyError` when another run holds it). ``track`` (e.g. :func:`track_with_dvc`)
+    puts each committed batch under version control before its inbox copies are removed.
 
     ``run_step`` wraps each step before it is called (the Prefect flow makes each one a task),
     so the order of steps lives here only.
@@ -337,18 +402,18 @@ def ingest_inbox(
         if folder.exists() and not folder.is_dir():
             raise DatasetError(f"{folder} exists and is not a folder (expected the ingest {folder.name} folder)")
     with exclusive(paths):
-        return _ingest_locked(paths, min_age_seconds, orphan_grace_seconds, run_step)
+        return _ingest_locked(paths, min_age_seconds, orphan_grace_seconds, run_step, track)
 
 
 def _ingest_locked(
     paths: IngestPaths, min_age_seconds: float, orphan_grace_seconds: float,
-    run_step: Callable[[Callable[..., Any]], Callable[..., Any]],
+    run_step: Callable[[Callable[..., Any]], Callable[..., Any]], track: Tracker | None,
 ) -> IngestReport:
     report = IngestReport()
-    report.recovered = run_step(recover)(paths)
+    report.recovered = run_step(recover)(paths, track)
     scan = run_step(scan_inbox)(paths, min_age_seconds, orphan_grace_seconds)
     validation = run_step(validate_candidates)(paths, scan.candidates)
-    report.accepted = run_step(commit_pairs)(paths, validation.accepted)
+    report.accepted = run_step(commit_pairs)(paths, validation.accepted, track)
     report.quarantined = run_step(quarantine)(paths, [*scan.rejections, *validation.rejections])
     report.waiting = [*scan.waiting, *validation.changed]
     _drop_empty(paths.staging, paths.work)

@@ -16,22 +16,6 @@ BAD_THRESHOLDS = (1.0, 2.0, 3.0)
 D1_ABSOLUTE = 3.0
 D1_RELATIVE = 0.05
 
-#: the headline metric each benchmark reports in the paper's tables
-HEADLINE_METRIC = {"kitti2015": "d1_all", "kitti2012": "d1_all", "middlebury": "bad2", "eth3d": "bad1"}
-
-
-def headline_metric(dataset: str) -> str:
-    """The headline metric of a dataset kind or spec (``middlebury:DIR``, ``eth3d``, ...).
-
-    Kinds are matched by prefix, so built-in datasets such as ``middlebury-motorcycle`` take their
-    benchmark's metric; anything else (synthetic domains, your own cameras) reports D1_all.
-    """
-    kind = dataset.split(":", 1)[0].lower()
-    for name, metric in HEADLINE_METRIC.items():
-        if kind.startswith(name):
-            return metric
-    return "d1_all"
-
 
 def _as_numpy(array: np.ndarray | torch.Tensor) -> np.ndarray:
     if isinstance(array, torch.Tensor):

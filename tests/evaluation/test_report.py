@@ -25,7 +25,7 @@ from ucfnet.evaluation.report import (
     write_report,
 )
 from ucfnet.evaluation.sparsification import sparsification_curve
-from ucfnet.metrics import headline_metric
+from ucfnet.headline import headline_metric
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

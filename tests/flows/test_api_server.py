@@ -104,6 +104,48 @@ def test_a_flow_command_line_leaves_no_server_behind(tmp_path: Path) -> None:
     assert _servers_of(run.pid) == []
 
 
+#: reads, through a fresh guarded server on the same database, the last flow run's state and log lines
+READ_LAST_RUN = """
+import asyncio
+from prefect.client.orchestration import get_client
+from prefect.client.schemas.filters import LogFilter, LogFilterFlowRunId
+from prefect.client.schemas.sorting import FlowRunSort, LogSort
+from flows.api_server import api_session
+
+async def read():
+    async with get_client() as client:
+        run, = await client.read_flow_runs(sort=FlowRunSort.START_TIME_DESC, limit=1)
+        logs = await client.read_logs(LogFilter(flow_run_id=LogFilterFlowRunId(any_=[run.id])),
+                                      sort=LogSort.TIMESTAMP_ASC)
+        print(run.state.type.value)
+        for line in logs:
+            print(line.message)
+
+with api_session():
+    asyncio.run(read())
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="needs Linux /proc")
+def test_a_flow_command_line_delivers_its_last_logs_before_its_server_stops(tmp_path: Path) -> None:
+    (tmp_path / "project").mkdir()
+    run = subprocess.run([sys.executable, "-m", "flows.ingest", "--root", str(tmp_path / "project"), "--no-pipeline"],
+                         cwd=REPO, env=_env(tmp_path), capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    for failure in ("Error logging to API", "All connection attempts failed", "Unable to connect",
+                    "failed to process item", "Error flushing", "Traceback"):
+        assert failure not in run.stderr, run.stderr
+    script = tmp_path / "read_last_run.py"
+    script.write_text(READ_LAST_RUN, encoding="utf-8")
+    read = subprocess.run([sys.executable, str(script)], cwd=REPO, env=_env(tmp_path), capture_output=True,
+                          text=True, timeout=300)
+    assert read.returncode == 0, read.stderr
+    state, *messages = read.stdout.splitlines()
+    assert state == "COMPLETED"
+    assert messages[-1] == "Finished in state Completed()", messages  # the run's very last line arrived
+    assert any(m.startswith("nothing new in") for m in messages)
+
+
 def test_a_configured_api_url_is_used_and_nothing_is_started() -> None:
     with temporary_settings(updates={PREFECT_API_URL: "http://127.0.0.1:9/api"}), api_session() as url:
         assert url == "http://127.0.0.1:9/api"

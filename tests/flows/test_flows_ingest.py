@@ -21,6 +21,7 @@ from flows.ingest import SUMMARY_KEY, ingest_flow
 from flows.serve import build_deployments, parse_args
 from ucfnet import ingest
 from ucfnet.data.pairs import pair_id_for
+from ucfnet.errors import InputFileError
 
 OLD = time.time() - 7200
 PY = sys.executable
@@ -153,6 +154,7 @@ def test_ingested_pairs_survive_a_lost_disk_through_dvc_push_and_pull(prefect_se
     project, remote = tmp_path / "project", tmp_path / "remote"
     project.mkdir()
     _git(project, "init", "-q")
+    (project / ".gitignore").write_text((REPO / ".gitignore").read_text())  # the repository as shipped
     for args in (["init", "-q"], ["remote", "add", "-d", "local", str(remote)], ["config", "core.autostage", "true"]):
         subprocess.run([PY, "-m", "dvc", *args], cwd=project, check=True, env={**os.environ, "DVC_NO_ANALYTICS": "1"})
     _git(project, "add", "-A")
@@ -203,3 +205,36 @@ def test_schedule_in_serve_and_prefect_yaml() -> None:
         path, name = deployment["entrypoint"].split(":")
         loaded = load_flow_from_entrypoint(str(REPO / path) + ":" + name)
         assert set(deployment["parameters"]) <= set(loaded.parameters.properties)
+
+
+def _cli_env(tmp_path: Path) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}
+    return {**env, "PREFECT_HOME": str(tmp_path / "prefect"), "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--root", "{missing}", "--no-pipeline"], "argument --root: {missing}: no such directory"),
+    (["--max-pixels", "-5", "--no-pipeline"], "argument --max-pixels: -5 is not above 0"),
+])
+def test_cli_refuses_a_missing_root_or_a_bad_limit_in_one_line(tmp_path: Path, argv: list[str], message: str) -> None:
+    missing = tmp_path / "nonexistent"
+    run = subprocess.run([PY, "-m", "flows.ingest", *(a.format(missing=missing) for a in argv)], cwd=REPO,
+                         env=_cli_env(tmp_path), capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2 and run.stdout == ""
+    assert run.stderr.splitlines()[-1] == f"ingest.py: error: {message.format(missing=missing)}", run.stderr
+    assert not missing.exists()  # no data/.ingested.ingest.lock made in a project that is not there
+
+
+def test_flow_refuses_a_missing_root_and_creates_nothing(prefect_server, tmp_path: Path) -> None:
+    missing = tmp_path / "nonexistent"
+    with pytest.raises(InputFileError, match="no such directory"):
+        ingest_flow(root=str(missing), run_pipeline=False)
+    assert not missing.exists()
+
+
+def test_cli_without_pipeline_logs_the_accepted_count(tmp_path: Path) -> None:
+    _inbox(tmp_path)
+    run = subprocess.run([PY, "-m", "flows.ingest", "--root", str(tmp_path), "--no-pipeline", "--no-track"],
+                         cwd=REPO, env=_cli_env(tmp_path), capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "2 new pairs in" in run.stderr and "nothing new" not in run.stderr, run.stderr

@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -148,3 +149,87 @@ def test_metrics_table_shapes() -> None:
     assert records.rows == [["r1", 1.0]]
     flat = metrics_table({"epe": 2.0, "n_pairs": 3}, "t")
     assert flat.columns == ["epe", "n_pairs"] and flat.rows == [[2.0, 3]]
+
+
+# A stage-like entry point: the real start and run of every stage, then a long, half-written output.
+SLOW_STAGE_PY = """
+import os, sys, time
+from pathlib import Path
+from ucfnet.io.atomic import atomic_directory
+from ucfnet.runtime.stage import run_stage, start_stage
+
+def main():
+    start_stage("pretrain", params_path=sys.argv[1])
+    with atomic_directory(Path("runs/pretrain")) as tmp:
+        (tmp / "model.pt").write_bytes(b"half-written")
+        Path("pids").write_text(f"{os.getpid()} {os.getppid()}")
+        time.sleep(300)
+
+run_stage(main)
+"""
+
+
+#: every flow run's flow name and state, read through a fresh guarded server on the same database
+READ_RUNS = """
+from prefect.client.orchestration import get_client
+from flows.api_server import api_session
+
+with api_session(), get_client(sync_client=True) as client:
+    flows = {flow.id: flow.name for flow in client.read_flows()}
+    for run in client.read_flow_runs():
+        print(flows[run.flow_id], run.state.type.value)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG and /proc are Linux's")
+def test_sigkill_of_the_flow_stops_dvc_and_its_stage_and_the_next_session_marks_it_crashed(tmp_path: Path) -> None:
+    repo = Path(__file__).resolve().parents[2]
+    project = _dvc_project(tmp_path / "project", f"""
+stages:
+  pretrain:
+    cmd: {PY} slow_stage.py {repo / "params.yaml"}
+    outs:
+      - runs/pretrain
+""")
+    (project / "slow_stage.py").write_text(SLOW_STAGE_PY)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}
+    env.update(PREFECT_HOME=str(tmp_path / "prefect"), PYTHONPATH=str(repo), OMP_NUM_THREADS="1")
+    flow = subprocess.Popen([PY, "-m", "flows.pipeline", "--root", str(project), "--retries", "0"], cwd=repo,
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    pids = project / "pids"
+    try:
+        deadline = time.monotonic() + 240
+        while not pids.exists() and flow.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(0.2)  # the file is written in one call; let it land
+        stage, dvc = map(int, pids.read_text().split())
+        flow.kill()  # SIGKILL: no handler of the flow runs
+        flow.wait()
+        deadline = time.monotonic() + 30
+        while (_alive(stage) or _alive(dvc)) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _alive(dvc), "dvc repro outlived its killed flow"
+        assert not _alive(stage), "the stage outlived its killed dvc repro"
+        assert [p.name for p in (project / "runs").iterdir()] == [".locks"]  # unwound: no temporary output
+        # the next flow session marks the killed run crashed instead of leaving it RUNNING for ever
+        again = subprocess.run([PY, "-m", "flows.ingest", "--root", str(project), "--no-pipeline", "--no-track"],
+                               cwd=repo, env=env, capture_output=True, text=True, timeout=300)
+        assert again.returncode == 0, again.stderr
+        assert "was left RUNNING by a killed process: marked crashed" in again.stderr, again.stderr
+        (tmp_path / "read_runs.py").write_text(READ_RUNS)
+        read = subprocess.run([PY, str(tmp_path / "read_runs.py")], cwd=repo, env=env, capture_output=True,
+                              text=True, timeout=300)
+        assert read.returncode == 0, read.stderr
+        assert sorted(read.stdout.splitlines()) == ["ucfnet-ingest COMPLETED", "ucfnet-pipeline CRASHED"]
+    finally:
+        flow.kill()
+        for pid in map(int, pids.read_text().split()) if pids.exists() else ():
+            if _alive(pid):
+                os.kill(pid, 9)

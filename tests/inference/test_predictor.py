@@ -286,8 +286,61 @@ def test_two_infer_runs_into_one_folder_leave_one_runs_whole_set(tmp_path):
     expected = predict_pair(load_checkpoint(checkpoints[winner]), read_image(pairs[winner].left),
                             read_image(pairs[winner].right))
     # two forwards at once split their threads differently: equal to float rounding, not bit for bit
-    np.testing.assert_allclose(read_pfm(out / "disparity.pfm"), expected.disparity, atol=2e-3)
-    np.testing.assert_allclose(read_pfm(out / "uncertainty_pixel.pfm"), expected.sigma, atol=2e-3)
+    # (2.4e-3 seen in a CI run on a loaded machine; the two networks differ by far more, checked below)
+    np.testing.assert_allclose(read_pfm(out / "disparity.pfm"), expected.disparity, atol=1e-2)
+    np.testing.assert_allclose(read_pfm(out / "uncertainty_pixel.pfm"), expected.sigma, atol=1e-2)
     loser = predict_pair(load_checkpoint(checkpoints[1 - winner]), read_image(pairs[1 - winner].left),
                          read_image(pairs[1 - winner].right))
     assert np.abs(read_pfm(out / "disparity.pfm") - loser.disparity).max() > 0.1  # not the other run's map
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A real 512 KiB tmpfs (root only; skipped where the machine allows no mount)."""
+    import os
+    import subprocess
+
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=512k", "tmpfs", str(mount)],
+                                           capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here")
+    yield mount
+    subprocess.run(["umount", str(mount)], check=True)
+
+
+def _fill_leaving(folder: Path, free_bytes: int) -> None:
+    import os
+
+    filler = folder / "filler"
+    fd = os.open(filler, os.O_WRONLY | os.O_CREAT)
+    try:
+        while os.write(fd, b"\0" * 4096):
+            pass
+    except OSError:
+        os.ftruncate(fd, max(os.fstat(fd).st_size - free_bytes, 0))
+    finally:
+        os.close(fd)
+
+
+def test_a_full_disk_during_infer_keeps_the_previous_set(tmp_path, small_disk):
+    import json
+
+    stereo = UCFNet(max_disp=MAX_DISP, width=0.125)
+    area = AreaUncertaintyNet(width=0.125, disparity_scale=MAX_DISP)
+    checkpoint = save_checkpoint(tmp_path / "model.pt", stereo=stereo, area=area)
+    first, second = _pair_files(tmp_path, "a", 1, (64, 96)), _pair_files(tmp_path, "b", 2, (64, 96))
+    out = small_disk / "out"
+    infer_to_directory(checkpoint, first.left, first.right, out, "cpu")
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert sorted(before) == ["disparity.pfm", "disparity.png", "infer.json", "uncertainty_area.pfm",
+                              "uncertainty_pixel.pfm"]  # the whole set, and no lock file left behind
+    _fill_leaving(small_disk, 40_000)  # room for one 24 KB map, not for the set
+    with pytest.raises(InputFileError, match=r"--out .*out: cannot write the maps there \(No space left on device\)"):
+        infer_to_directory(checkpoint, second.left, second.right, out, "cpu")
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # the old set, whole, nothing staged
+    assert json.loads(before["infer.json"])["left"] == str(first.left)
+    (small_disk / "filler").unlink()
+    infer_to_directory(checkpoint, second.left, second.right, out, "cpu")
+    assert json.loads((out / "infer.json").read_text())["left"] == str(second.left)
+    assert sorted(p.name for p in out.iterdir()) == sorted(before)

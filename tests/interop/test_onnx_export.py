@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +65,9 @@ def test_the_cli_exports_and_checks_on_a_pair(checkpoint: Path, tmp_path: Path, 
     delta = float(printed.split("max |Δ disparity| ")[1].split()[0])
     assert delta < 1e-2
     assert read_image(tmp_path / "l.png").shape == (H, W, 3)
+    umask = os.umask(0)
+    os.umask(umask)
+    assert out.stat().st_mode & 0o777 == 0o666 & ~umask  # an ordinary file (0644 under umask 022), not 0600
 
 
 def test_asking_for_an_area_map_the_checkpoint_lacks_writes_nothing(tmp_path: Path) -> None:

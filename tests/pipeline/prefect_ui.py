@@ -23,6 +23,9 @@ from flows.api_server import free_port
 
 #: set (to anything) where the browser test must run rather than skip, as in .ci/run
 REQUIRE_ENV = "UCFNET_REQUIRE_BROWSER"
+#: where Prefect 3.9 serves its V2 UI, and a text only the V2 UI shows
+V2_UI = "/v2"
+V2_MARK = "Switch to V1 UI"
 #: Debian's Chromium; UCFNET_CHROMIUM overrides
 CHROMIUM = os.environ.get("UCFNET_CHROMIUM", "/usr/bin/chromium")
 #: flags for a root user on a machine with no network beyond loopback
@@ -104,7 +107,8 @@ def _dismiss_popups(page: Any) -> None:
 
 def look_at_flow_run(base: str, flow_run_id: str, run_name: str, task_name: str, artifact_keys: list[str],
                      images_key: str, out_dir: Path, timeout_ms: float = 90_000) -> PageLook:
-    """Open ``/runs/flow-run/ID`` in headless Chromium: wait for the run's name, then its Task Runs
+    """Open the V2 UI's ``/v2/runs/flow-run/ID`` in headless Chromium (the UI a user gets: Prefect
+    3.9 opens V2 by default and removes V1 in 3.10): wait for the run's name, then its Task Runs
     tab (for ``task_name``) and its Artifacts tab (for every key); then open the artifact
     ``images_key`` and count the images that rendered. A screenshot is taken of each view."""
     from playwright.sync_api import sync_playwright
@@ -124,8 +128,9 @@ def look_at_flow_run(base: str, flow_run_id: str, run_name: str, task_name: str,
             # The community sign-up dialog can open seconds after the page (late on a loaded
             # machine) and then blocks every click: Playwright skips it whenever it shows.
             page.add_locator_handler(page.get_by_role("button", name="Skip", exact=True), lambda skip: skip.click())
-            page.goto(f"{base}/runs/flow-run/{flow_run_id}", wait_until="domcontentloaded", timeout=timeout_ms)
+            page.goto(f"{base}{V2_UI}/runs/flow-run/{flow_run_id}", wait_until="domcontentloaded", timeout=timeout_ms)
             page.get_by_text(run_name).first.wait_for(timeout=timeout_ms)
+            page.get_by_text(V2_MARK, exact=True).first.wait_for(timeout=timeout_ms)
             _dismiss_popups(page)
             look.texts["overview"] = page.inner_text("body")
             snap(page, "flow-run")

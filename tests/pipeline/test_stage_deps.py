@@ -86,3 +86,18 @@ def test_training_curves_are_persistent_outputs() -> None:
                 live[name] = next(iter(out.values()))
     assert set(live) == {"pretrain", "area_net", "adapt"}
     assert all(options == {"persist": True} for options in live.values()), live
+
+
+def test_metrics_and_the_params_check_survive_a_failed_run() -> None:
+    """DVC deletes a stage's non-persistent outputs and metrics before running it, so a stage that
+    then fails (a full disk, a typo caught by validate) used to leave none: every metrics file and
+    validate's output persist, and their writers replace them atomically when the stage succeeds."""
+    import yaml
+
+    spec = yaml.safe_load((ROOT / "dvc.yaml").read_text(encoding="utf-8"))
+    for name, stage in spec["stages"].items():
+        for entry in stage.get("do", stage).get("metrics", []):
+            path, options = next(iter(entry.items()))
+            assert options.get("persist") is True, f"{name}: metric {path} is deleted before its stage runs"
+    validate_out = spec["stages"]["validate"]["outs"][0]
+    assert isinstance(validate_out, dict) and validate_out["runs/validate/params.json"] == {"persist": True}

@@ -150,6 +150,16 @@ def test_resume_refuses_a_checkpoint_of_another_schedule(tmp_path: Path) -> None
         run_tiny(ckpt, None, steps_a=3, steps_b=1)
 
 
+def test_resume_with_another_network_config_names_the_differing_keys_in_one_line(tmp_path: Path) -> None:
+    ckpt = tmp_path / "resume.pt"
+    run_tiny(ckpt, None, steps_a=2, steps_b=1)
+    with pytest.raises(CheckpointError) as error:
+        run_tiny(ckpt, None, steps_a=2, steps_b=1, dropout=0.3)
+    message = str(error.value)
+    assert message.endswith("the mono network was built with another dropout (saved 0.2, this run 0.3)"), message
+    assert "channels" not in message and "\n" not in message
+
+
 def test_frozen_batch_norm_keeps_its_statistics() -> None:
     net = nn.Sequential(nn.Conv2d(3, 4, 3), nn.BatchNorm2d(4), nn.Conv2d(4, 1, 1))
     set_trainable([net], net[2].parameters())

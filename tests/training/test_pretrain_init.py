@@ -54,3 +54,17 @@ def test_no_training_is_allowed_only_with_an_init_checkpoint() -> None:
     with pytest.raises(ConfigError, match="init_checkpoint"):
         _params(**none)
     assert _params(init_checkpoint="runs/cfnet.pt", **none).pretrain.init_checkpoint == "runs/cfnet.pt"
+
+
+def test_a_run_of_zero_steps_still_writes_its_live_folder(tmp_path) -> None:
+    """The default starts from the shipped weights with every *_epochs 0: pretrain trains nothing,
+    and DVC still needs its `runs/pretrain/live` out to exist."""
+    from ucfnet.training.schedules import LoopOptions, PretrainSchedule
+    from ucfnet.training.stereo import pretrain
+
+    section = _params(init_checkpoint="x.pt", relu_epochs=0, mish_epochs=0, refine_epochs=0).pretrain
+    schedule = PretrainSchedule.from_params(section, n_items=4, refinement=True)
+    model = UCFNet(max_disp=32, width=0.125, cascade_planes=[4, 4])
+    live = tmp_path / "runs" / "pretrain" / "live"
+    result = pretrain(model, list(range(4)), schedule, LoopOptions(progress=False), live_dir=live)
+    assert result.global_step == 0 and live.is_dir()

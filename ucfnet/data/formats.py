@@ -30,6 +30,8 @@ KITTI_SCALE = 256.0
 
 
 def _require_file(path: Path, what: str) -> None:
+    if path.is_dir():
+        raise InputFileError(f"{path}: is a directory (expected {what})")
     if not path.is_file():
         raise InputFileError(f"{path}: file not found (expected {what})")
 
@@ -98,6 +100,7 @@ def read_kitti_disparity(path: PathLike) -> np.ndarray:
     """Read a KITTI uint16 disparity PNG as float32 pixels (0 = invalid)."""
     path = Path(path)
     _require_file(path, "a KITTI uint16 disparity PNG")
+    check_pixel_limit(path)
     raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if raw is None:
         raise InputFileError(f"{path}: unreadable or corrupt PNG (expected a KITTI uint16 disparity PNG)")

@@ -49,11 +49,12 @@ from ucfnet.evaluation.sparsification import (
     threshold_sweep,
 )
 from ucfnet.evaluation.teacher import SGBM_MODEL, TeacherReference
+from ucfnet.headline import headline_metric
 from ucfnet.inference.store import Prediction, read_prediction, read_prediction_table
 from ucfnet.io.atomic import atomic_directory, atomic_write_text
 from ucfnet.io.checkpoints import load_checkpoint
 from ucfnet.io.jsonio import write_json
-from ucfnet.metrics import ErrorCounts, error_counts, headline_metric, valid_ground_truth
+from ucfnet.metrics import ErrorCounts, error_counts, valid_ground_truth
 from ucfnet.pseudo_labels.store import read_label_table
 from ucfnet.runtime.devices import resolve_device
 

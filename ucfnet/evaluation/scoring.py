@@ -21,11 +21,12 @@ from ucfnet.data.pairs import StereoPair, nonoccluded_mask_path
 from ucfnet.data.specs import resolve_dataset
 from ucfnet.errors import DatasetError, InputFileError
 from ucfnet.evaluation.report import METRIC_LABELS, Table, markdown_table
+from ucfnet.headline import headline_metric
 from ucfnet.inference.predictor import predict_pair
 from ucfnet.io.atomic import atomic_write_text
 from ucfnet.io.checkpoints import Checkpoint, load_checkpoint
 from ucfnet.io.jsonio import json_safe
-from ucfnet.metrics import ErrorCounts, error_counts, headline_metric, valid_ground_truth
+from ucfnet.metrics import ErrorCounts, error_counts, valid_ground_truth
 from ucfnet.runtime.devices import resolve_device
 
 METRIC_KEYS = ("epe", "d1_all", "bad1", "bad2", "bad3")

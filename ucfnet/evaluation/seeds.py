@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ucfnet.errors import InputFileError
+from ucfnet.headline import headline_metric
 from ucfnet.mono.kinds import MONO_KINDS
 
 SEED_KEY = "common.seed"
@@ -115,7 +116,7 @@ def quantities(experiment: Experiment) -> dict[str, float]:
             for metric, value in values.items():
                 out[f"eval/{target}/{model}/{metric}"] = value
         for before, after in ROUND_STEPS:
-            pair = [(per_model.get(m) or {}).get(_headline(target)) for m in (before, after)]
+            pair = [(per_model.get(m) or {}).get(headline_metric(target)) for m in (before, after)]
             if all(isinstance(v, (int, float)) for v in pair):
                 out[f"step/{target}/{before} → {after}"] = pair[1] - pair[0]
     for target, per_source in (experiment.metrics.get("metrics/sparsification.json") or {}).items():
@@ -164,10 +165,6 @@ def _targets(grouped: Mapping[str, Mapping[str, Spread]]) -> list[str]:
     return sorted({name.split("/")[1] for per in grouped.values() for name in per if name.startswith("eval/")})
 
 
-def _headline(target: str) -> str:
-    return "bad2" if "middlebury" in target else "d1_all"
-
-
 def _variant_table(grouped: Mapping[str, Mapping[str, Spread]], row_name: str, rows: Sequence[str],
                    columns: Sequence[str], labels: Sequence[str], figure: Callable[[str, str], str]) -> str:
     """Markdown: one line per variant and row whose cells ``figure(row, column)`` name a figure
@@ -184,15 +181,15 @@ def _variant_table(grouped: Mapping[str, Mapping[str, Spread]], row_name: str, r
 def round_table(grouped: Mapping[str, Mapping[str, Spread]]) -> str:
     """Markdown: per variant and model, each target's headline (motorcycle bad-2, others D1), mean ± std (n)."""
     targets = _targets(grouped)
-    return _variant_table(grouped, "model", ROUND_MODELS, targets, [f"{t} {_headline(t)}" for t in targets],
-                          lambda m, t: f"eval/{t}/{m}/{_headline(t)}")
+    return _variant_table(grouped, "model", ROUND_MODELS, targets, [f"{t} {headline_metric(t)}" for t in targets],
+                          lambda m, t: f"eval/{t}/{m}/{headline_metric(t)}")
 
 
 def step_table(grouped: Mapping[str, Mapping[str, Spread]]) -> str:
     """Markdown: per variant, each round's change of each target's headline, paired per seed."""
     targets = _targets(grouped)
     return _variant_table(grouped, "step", [f"{a} → {b}" for a, b in ROUND_STEPS], targets,
-                          [f"{t} {_headline(t)} change" for t in targets], lambda step, t: f"step/{t}/{step}")
+                          [f"{t} {headline_metric(t)} change" for t in targets], lambda step, t: f"step/{t}/{step}")
 
 
 def teacher_table(grouped: Mapping[str, Mapping[str, Spread]]) -> str:
@@ -217,6 +214,22 @@ def mono_table(grouped: Mapping[str, Mapping[str, Spread]]) -> str:
             if abs_rel.values:
                 lines.append(f"| {variant} | {kind} | {abs_rel} | {rmse} |")
     return "\n".join(lines)
+
+
+def seeds_payload(experiments: Sequence[Experiment]) -> dict[str, Any]:
+    """The seed tables as data (``metrics/seeds.json``): each experiment's name, seed and params,
+    and per variant every figure's mean, sample std, count and values, the generated README tables'
+    source."""
+    if not experiments:
+        raise InputFileError("no finished experiment with params and metrics in `dvc exp show`")
+    varying = varying_params(experiments)
+    return {
+        "experiments": [{"name": e.name, "seed": e.seed, "variant": variant_of(e, varying), "params": dict(e.params)}
+                        for e in experiments],
+        "variants": {variant: {name: {"mean": spread.mean, "std": spread.std, "n": len(spread.values),
+                                      "values": spread.values} for name, spread in sorted(per.items())}
+                     for variant, per in spreads(experiments).items()},
+    }
 
 
 def seed_report(experiments: Sequence[Experiment]) -> str:

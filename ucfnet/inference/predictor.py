@@ -11,13 +11,15 @@ previous store intact.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import logging
 import os
 import shutil
+import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -47,8 +49,10 @@ from ucfnet.runtime.precision import precision, prediction_autocast
 
 log = logging.getLogger(__name__)
 
-#: in an infer --out folder: the lock two runs take in turn, and the record of the set written last
-INFER_LOCK, INFER_RECORD = ".ucfnet-infer.lock", "infer.json"
+#: in an infer --out folder: the record of the set, moved in last
+INFER_RECORD = "infer.json"
+#: the staging folder a set is written into inside the --out folder before it is moved in
+INFER_STAGING_PREFIX = ".ucfnet-infer."
 
 # Images must be in [0, 1]; a little slack for interpolation overshoot.
 _IMAGE_RANGE_SLACK = 1e-3
@@ -191,44 +195,77 @@ def infer_to_directory(
     right_path: PathLike,
     out_dir: PathLike,
     device: torch.device | str = "auto",
+    *,
+    checkpoint: Checkpoint | None = None,
+    model_sha256: str | None = None,
+    record: dict[str, object] | None = None,
 ) -> dict[str, Path]:
     """`ucfnet infer`: write disparity.pfm, uncertainty_pixel.pfm, uncertainty_area.pfm (with an
     area net), disparity.png and the record infer.json into ``out_dir`` at input resolution;
     returns the written paths.
 
-    Each file is replaced atomically, and the set is written under a lock on ``out_dir``, so two
-    runs into one folder leave one run's whole set; other files in ``out_dir`` are left alone.
+    ``checkpoint`` and ``model_sha256``: the network already loaded from ``checkpoint_path`` and
+    that file's SHA-256, so a run over many pairs loads and hashes it once
+    (:mod:`ucfnet.inference.folder`); ``record``: extra fields for infer.json.
+
+    The whole set is written into a staging folder inside ``out_dir`` first, so a write that fails
+    (a full disk, say) is one :class:`InputFileError` and leaves the previous set as it was. Only
+    then is it moved in, by renames that need no space: the old record first out, the new one last,
+    so ``infer.json`` names the set beside it whenever it exists. Runs into one folder take turns
+    (a lock on the folder itself, no lock file); other files in ``out_dir`` are left alone.
     """
     device = _as_device(device)
     left_path, right_path, out_dir = Path(left_path), Path(right_path), Path(out_dir)
     left, right = read_image(left_path), read_image(right_path)
-    checkpoint = load_checkpoint(checkpoint_path, device)
+    if checkpoint is None:
+        checkpoint = load_checkpoint(checkpoint_path, device)
     prediction = predict_pair(checkpoint, left, right, device, names=(str(left_path), str(right_path)))
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written = {
-        "disparity": out_dir / "disparity.pfm",
-        "uncertainty_pixel": out_dir / "uncertainty_pixel.pfm",
-        "disparity_png": out_dir / "disparity.png",
-    }
-    area_path = out_dir / "uncertainty_area.pfm"
+    record = {**(record or {}), "left": str(left_path), "right": str(right_path),
+              "checkpoint": str(checkpoint_path),
+              "model_sha256": model_sha256 or file_checksum(checkpoint_path), "precision": precision()}
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        with _folder_lock(out_dir):
+            names = _write_set(out_dir, prediction, record)
+    except OSError as error:
+        raise InputFileError(f"--out {out_dir}: cannot write the maps there ({error.strerror or error});"
+                             " any earlier set there is unchanged") from error
+    return {key: out_dir / name for key, name in names.items()}
+
+
+@contextlib.contextmanager
+def _folder_lock(folder: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``folder`` itself (released by the OS if the process dies)."""
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def _write_set(out_dir: Path, prediction: Prediction, record: dict[str, object]) -> dict[str, str]:
+    """Write the maps and the record into a staging folder in ``out_dir``, then move them in."""
+    names = {"disparity": "disparity.pfm", "uncertainty_pixel": "uncertainty_pixel.pfm",
+             "disparity_png": "disparity.png"}
     if prediction.area is not None:
-        written["uncertainty_area"] = area_path
-    # One infer at a time per folder, so two runs into one --out never leave a mixed set; the
-    # record names what the set was made from and is written last.
-    with open(out_dir / INFER_LOCK, "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        write_pfm(written["disparity"], prediction.disparity)
-        write_pfm(written["uncertainty_pixel"], prediction.sigma)
+        names["uncertainty_area"] = "uncertainty_area.pfm"
+    staging = Path(tempfile.mkdtemp(prefix=INFER_STAGING_PREFIX, dir=out_dir))
+    try:
+        write_pfm(staging / names["disparity"], prediction.disparity)
+        write_pfm(staging / names["uncertainty_pixel"], prediction.sigma)
         if prediction.area is not None:
-            write_pfm(area_path, prediction.area)
-        elif area_path.exists():
+            write_pfm(staging / names["uncertainty_area"], prediction.area)
+        write_png(staging / names["disparity_png"], colorize_disparity(prediction.disparity))
+        atomic_write_text(staging / INFER_RECORD,
+                          json.dumps({**record, "files": sorted(names.values())}, indent=2) + "\n")
+        (out_dir / INFER_RECORD).unlink(missing_ok=True)  # no record vouches for a set being swapped
+        for name in names.values():
+            os.replace(staging / name, out_dir / name)
+        if prediction.area is None:
             # A map left by an earlier checkpoint would pass for this one's.
-            area_path.unlink()
-        write_png(written["disparity_png"], colorize_disparity(prediction.disparity))
-        written["record"] = out_dir / INFER_RECORD
-        atomic_write_text(written["record"], json.dumps({
-            "left": str(left_path), "right": str(right_path), "checkpoint": str(checkpoint_path),
-            "model_sha256": file_checksum(checkpoint_path), "precision": precision(),
-            "files": sorted(path.name for key, path in written.items() if key != "record"),
-        }, indent=2) + "\n")
-    return written
+            (out_dir / "uncertainty_area.pfm").unlink(missing_ok=True)
+        os.replace(staging / INFER_RECORD, out_dir / INFER_RECORD)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return {**names, "record": INFER_RECORD}

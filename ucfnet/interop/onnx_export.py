@@ -14,7 +14,6 @@ Needs the ``export`` extra: ``pip install -e ".[export]"`` (onnx, onnxscript, on
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +22,9 @@ import torch
 from torch import nn
 
 from ucfnet.errors import CheckpointError, UCFNetError
+from ucfnet.io.atomic import atomic_path
 from ucfnet.io.checkpoints import load_checkpoint
+from ucfnet.io.pixel_limit import max_pixels
 from ucfnet.models.ops.switch import use_kernels
 
 #: the ONNX opset of the exported graph (the dynamo exporter's default in torch 2.13)
@@ -76,6 +77,9 @@ def export_onnx(checkpoint_path: str | os.PathLike[str], out_path: str | os.Path
 
     if height < 1 or width < 1:
         raise ExportError(f"--height {height} --width {width}: expected a positive image size")
+    if height * width > max_pixels():
+        raise ExportError(f"--height {height} --width {width}: {height * width / 1e6:.1f} MP exceeds the pixel"
+                          f" limit of {max_pixels() / 1e6:.1f} MP (raise --max-pixels)")
     checkpoint = load_checkpoint(checkpoint_path, "cpu")
     if checkpoint.stereo is None:
         raise CheckpointError(f"checkpoint {checkpoint_path}: it holds no stereo network to export")
@@ -86,22 +90,15 @@ def export_onnx(checkpoint_path: str | os.PathLike[str], out_path: str | os.Path
     generator = torch.Generator().manual_seed(0)
     example = tuple(torch.rand(1, 3, height, width, generator=generator) for _ in INPUTS)
     out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    handle, tmp_name = tempfile.mkstemp(prefix=f".{out_path.name}.", suffix=".onnx", dir=out_path.parent)
-    os.close(handle)
-    tmp = Path(tmp_name)
-    try:
-        with use_kernels("reference"), torch.no_grad():
-            try:
-                torch.onnx.export(model, example, str(tmp), dynamo=True, opset_version=OPSET,
-                                  input_names=list(INPUTS), output_names=list(outputs), external_data=False,
-                                  verbose=False)
-            except Exception as error:  # the exporter raises many types; name the checkpoint and size
-                raise ExportError(f"exporting {checkpoint_path} at {height}x{width} failed: {error}") from error
+    # atomic_path: a temporary sibling renamed into place, with the usual umask-based mode (0644)
+    with atomic_path(out_path, suffix=".onnx") as tmp, use_kernels("reference"), torch.no_grad():
+        try:
+            torch.onnx.export(model, example, str(tmp), dynamo=True, opset_version=OPSET,
+                              input_names=list(INPUTS), output_names=list(outputs), external_data=False,
+                              verbose=False)
+        except Exception as error:  # the exporter raises many types; name the checkpoint and size
+            raise ExportError(f"exporting {checkpoint_path} at {height}x{width} failed: {error}") from error
         onnx.checker.check_model(str(tmp))
-        os.replace(tmp, out_path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return ExportResult(out_path, outputs, height, width, OPSET, out_path.stat().st_size)
 
 

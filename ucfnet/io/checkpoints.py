@@ -9,12 +9,19 @@ Layout of the saved dict (only tensors, containers and Python primitives, never 
       "mono":   {"config": {...}, "state": state_dict} | None,
       "meta":   {...JSON-like: stage, round, step, params hash...},
       "training": {...resume state: optimizer state dicts, step, RNG tensors...} | None,
+      "sha256": hex digest of every tensor above (key path, dtype, shape and bytes), in key order,
     }
+
+The digest catches same-size corruption that a file's size and mtime (and so ``dvc status``)
+cannot see; a checkpoint written before it existed still loads, unchecked.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
+import shutil
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,6 +34,8 @@ from ucfnet.io.atomic import atomic_path
 
 FORMAT = "ucfnet-checkpoint"
 VERSION = 1
+#: the payload key of the tensors' digest (absent in checkpoints written before it)
+CHECKSUM_KEY = "sha256"
 
 
 @dataclass
@@ -51,6 +60,29 @@ def _entry(model: nn.Module | None) -> dict[str, Any] | None:
     return {"class": type(model).__name__, "config": dict(config), "state": state}
 
 
+def _tensors(value: Any, key: str = "") -> Iterator[tuple[str, torch.Tensor]]:
+    """Every tensor inside ``value`` with its key path, dict keys in sorted order."""
+    if isinstance(value, torch.Tensor):
+        yield key, value
+    elif isinstance(value, dict):
+        for name in sorted(value, key=str):
+            yield from _tensors(value[name], f"{key}/{name}")
+    elif isinstance(value, (list, tuple)):
+        for index, item in enumerate(value):
+            yield from _tensors(item, f"{key}/{index}")
+
+
+def tensor_checksum(payload: dict[str, Any]) -> str:
+    """SHA-256 over the key path, dtype, shape and bytes of every tensor in ``payload`` (its own
+    :data:`CHECKSUM_KEY` aside)."""
+    digest = hashlib.sha256()
+    for key, tensor in _tensors({k: v for k, v in payload.items() if k != CHECKSUM_KEY}):
+        flat = tensor.detach().cpu().contiguous().reshape(-1)
+        digest.update(f"{key}|{flat.dtype}|{tuple(tensor.shape)}|".encode())
+        digest.update(flat.view(torch.uint8).numpy().tobytes() if flat.numel() else b"")
+    return digest.hexdigest()
+
+
 def save_checkpoint(
     path: str | os.PathLike[str],
     *,
@@ -70,12 +102,27 @@ def save_checkpoint(
         "meta": dict(meta or {}),
         "training": training,
     }
+    payload[CHECKSUM_KEY] = tensor_checksum(payload)
     path = Path(path)
     # Through a file handle: given a path, torch.save names the archive's records after the
     # (random) temporary file, and the same weights would hash differently on every run.
-    with atomic_path(path) as tmp, open(tmp, "wb") as handle:
-        torch.save(payload, handle)
+    try:
+        with atomic_path(path) as tmp, open(tmp, "wb") as handle:
+            torch.save(payload, handle)
+    except (OSError, RuntimeError) as exc:  # a full disk reaches torch's writer as "unexpected pos"
+        raise CheckpointError(f"checkpoint {path} could not be written ({_write_failure(exc, path)});"
+                              " any earlier file there is unchanged") from exc
     return path
+
+
+def _write_failure(exc: Exception, path: Path) -> str:
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror
+    try:
+        free = shutil.disk_usage(path.parent).free
+    except OSError:
+        return str(exc).strip().splitlines()[-1][:200] if str(exc).strip() else type(exc).__name__
+    return f"{free / 2**20:.1f} MiB free on its disk; torch: {str(exc).strip().splitlines()[-1][:120]}"
 
 
 def _model_classes() -> dict[str, type[nn.Module]]:
@@ -96,10 +143,37 @@ def _build(entry: dict[str, Any] | None, path: Path, role: str) -> nn.Module | N
         raise CheckpointError(f"checkpoint {path}: {role} network class {entry.get('class')!r} is unknown")
     try:
         model = cls(**entry["config"])
-        model.load_state_dict(entry["state"])
-    except (TypeError, KeyError, RuntimeError) as exc:
-        raise CheckpointError(f"checkpoint {path}: the {role} network does not match its config ({exc})") from exc
+    except (TypeError, KeyError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {path}: the {role} network's config is invalid ({exc})") from exc
+    problem = state_mismatch(model.state_dict(), entry.get("state") or {})
+    if problem:
+        raise CheckpointError(f"checkpoint {path}: the {role} network's weights do not fit its config"
+                              f" {_short_config(entry['config'])}: {problem}")
+    model.load_state_dict(entry["state"])
     return model
+
+
+def _short_config(config: dict[str, Any]) -> str:
+    return "(" + ", ".join(f"{key}={value!r}" for key, value in sorted(config.items())) + ")"
+
+
+def state_mismatch(expected: dict[str, torch.Tensor], saved: dict[str, Any]) -> str | None:
+    """One short line on how ``saved`` differs from a network's ``expected`` state dict, or None."""
+    missing = sorted(set(expected) - set(saved))
+    unexpected = sorted(set(saved) - set(expected))
+    shapes = [key for key in sorted(set(expected) & set(saved))
+              if not isinstance(saved[key], torch.Tensor) or saved[key].shape != expected[key].shape]
+    parts = []
+    if shapes:
+        first = shapes[0]
+        saved_shape = tuple(getattr(saved[first], "shape", ()))
+        parts.append(f"{len(shapes)} of {len(expected)} tensors have another shape (first {first}:"
+                     f" saved {saved_shape}, expected {tuple(expected[first].shape)})")
+    if missing:
+        parts.append(f"{len(missing)} missing (first {missing[0]})")
+    if unexpected:
+        parts.append(f"{len(unexpected)} unexpected (first {unexpected[0]})")
+    return "; ".join(parts) or None
 
 
 def read_checkpoint_payload(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -110,14 +184,28 @@ def read_checkpoint_payload(path: str | os.PathLike[str]) -> dict[str, Any]:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
-        raise CheckpointError(f"checkpoint {path} is not a readable ucfnet checkpoint ({exc})") from exc
+        raise CheckpointError(f"checkpoint {path} is not a ucfnet checkpoint: {_load_failure(exc)}") from exc
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"checkpoint {path} is not a ucfnet checkpoint (no '{FORMAT}' header)")
     if payload.get("version") != VERSION:
         raise CheckpointError(
             f"checkpoint {path} has format version {payload.get('version')}, expected {VERSION}"
         )
+    recorded = payload.get(CHECKSUM_KEY)
+    if recorded is not None and recorded != tensor_checksum(payload):
+        raise CheckpointError(f"checkpoint {path} is corrupt: its tensors do not match the SHA-256 it"
+                              " was saved with (restore it, e.g. with `dvc checkout`, or re-create it)")
     return payload
+
+
+def _load_failure(exc: Exception) -> str:
+    """Why torch.load refused a file, on one line and without its advice to unpickle it
+    (``weights_only=False`` would run whatever code the file holds)."""
+    text = str(exc)
+    if "weights_only" in text or "Unsupported global" in text or "Weights only load failed" in text:
+        return "it holds Python objects that a safe (weights-only) load never unpickles"
+    first = text.strip().splitlines()[0] if text.strip() else type(exc).__name__
+    return first[:200]
 
 
 def load_checkpoint(path: str | os.PathLike[str], device: torch.device | str = "cpu") -> Checkpoint:

@@ -2,8 +2,10 @@
 
 Supervision sets for the comparison (same schedule for each, evaluated on held-out images):
 
-* ``pseudo_label`` — the final stereo model's area- (or pixel-) filtered labels (the paper's
-  "unsupervised" monocular result);
+* ``pseudo_label`` — labels made on the mono pairs by ``mono.filter`` (null: the final round's
+  filter): for ``sgbm`` (the default profile) SGBM's own disparities where its left-right check
+  passes, the stereo model playing no part; for ``area`` (``params/paper.yaml``) the final stereo
+  model's predictions where U_area < t (the paper's "unsupervised" monocular result);
 * ``ground_truth`` — the target's ground-truth disparity (the supervised reference);
 * ``dense`` — the final model's dense, unfiltered predictions (what filtering is for);
 * ``pseudo_label_full``, ``dense_full`` (``mono.transductive``) — the paper's "_full" rows: the same

@@ -7,6 +7,8 @@ from pathlib import Path
 DATA_ROOT = Path("data")
 RUNS = Path("runs")
 METRICS = Path("metrics")
+#: one lock file per running stage (``runtime/lifetime.py``)
+STAGE_LOCKS = RUNS / ".locks"
 
 #: the pretrained stereo network, the same with the area net trained beside it, the final adapted model
 PRETRAINED_MODEL = RUNS / "pretrain" / "model.pt"

@@ -22,7 +22,8 @@ from ucfnet.io.pixel_limit import set_max_pixels
 from ucfnet.models.ops.switch import kernels, set_kernels
 from ucfnet.runtime.allocator import keep_freed_memory
 from ucfnet.runtime.devices import resolve_device
-from ucfnet.runtime.paths import DATA_ROOT
+from ucfnet.runtime.lifetime import die_with_parent, hold_stage_lock
+from ucfnet.runtime.paths import DATA_ROOT, STAGE_LOCKS
 from ucfnet.runtime.precision import precision
 from ucfnet.runtime.seeding import seed_everything
 
@@ -40,10 +41,12 @@ class StageContext:
 
 
 def start_stage(name: str, params_path: str | Path = "params.yaml", trains: bool = False) -> StageContext:
-    """Validate params.yaml (before any work), then set the kernels, the pixel limit, threads, seeds,
+    """Take the stage's lock (a second copy of the same stage fails at once, naming the holder),
+    validate params.yaml (before any work), then set the kernels, the pixel limit, threads, seeds,
     the device and, for a stage that ``trains`` on the CPU, the allocator (measured to help there
     only: ``runtime/allocator.py``). The stages that predict set their precision themselves."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    hold_stage_lock(STAGE_LOCKS, name)
     params = load_params(params_path)
     set_kernels(params.model.kernels)
     set_max_pixels(params.common.max_pixels)
@@ -68,8 +71,10 @@ def run_stage(main: Callable[[], None]) -> None:
 
     SIGTERM (``kill``, a stopped ``dvc repro``, a cancelled Prefect run) becomes ``SystemExit``, so
     every ``finally`` runs: the atomic writers remove their temporary folders and the outputs already
-    there stay as they were (Python's default handler exits without unwinding)."""
+    there stay as they were (Python's default handler exits without unwinding). The stage also gets
+    SIGTERM when its parent dies, even by SIGKILL, so it never outlives a killed ``dvc repro``."""
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    die_with_parent()
     try:
         main()
     except UCFNetError as exc:

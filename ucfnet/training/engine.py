@@ -209,11 +209,13 @@ class _Checkpointer:
         activation = saved.get("activation")
         if activation not in (None, net.config.get("activation")) and hasattr(net, "set_activation"):
             net.set_activation(activation)
-        if entry is None or saved != net.config:
-            raise CheckpointError(
-                f"checkpoint {self.path}: the {role} network was built with {saved or None}, "
-                f"this run's with {net.config}"
-            )
+        if entry is None:
+            raise CheckpointError(f"checkpoint {self.path}: it holds no {role} network to resume")
+        if saved != net.config:
+            differing = sorted(set(saved) | set(net.config), key=str)
+            changes = ", ".join(f"{key} (saved {saved.get(key)!r}, this run {net.config.get(key)!r})"
+                                for key in differing if saved.get(key) != net.config.get(key))
+            raise CheckpointError(f"checkpoint {self.path}: the {role} network was built with another {changes}")
         net.load_state_dict(entry["state"])
 
     def save(self, training: dict[str, Any]) -> None:
@@ -266,6 +268,8 @@ def train(
     if start:
         log.info("%s: resumed from step %d of %d (%s)", description, start, total, ckpt.path)
     if start >= total:
+        if live_dir is not None and ctx.is_main:
+            Path(live_dir).mkdir(parents=True, exist_ok=True)  # zero steps (shipped weights): DVC's out still exists
         _release(networks.values())
         return result
 

@@ -95,7 +95,7 @@ class PretrainSchedule:
     lr: float
     refine_lr: float
     stage_weights: Mapping[str, float]
-    #: the Mish phase's decay points (the paper's "down-scaled by 2 after epochs 10, 12, 14" of 15)
+    #: the Mish phase's decay points, fractions of it (not the paper's: it states its halving for the area net)
     mish_milestones: tuple[float, ...] = ()
     gamma: float = LR_DECAY
 

@@ -1,0 +1,56 @@
+"""Argument types of the flows' command lines: a wrong value is one argparse error line, naming the
+flag and what was expected, before any server starts or any file is created."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def existing_dir(value: str) -> str:
+    """A folder that exists (``--root``): a flow must never create a project where there is none."""
+    if not Path(value).is_dir():
+        raise argparse.ArgumentTypeError(f"{value}: no such directory" if not Path(value).exists()
+                                         else f"{value}: not a directory")
+    return value
+
+
+def existing_file(value: str) -> Path:
+    """A file that exists (``--spec``)."""
+    if not Path(value).is_file():
+        raise argparse.ArgumentTypeError(f"{value}: no such file" if not Path(value).exists()
+                                         else f"{value}: not a file")
+    return Path(value)
+
+
+def positive_int(value: str) -> int:
+    """An integer above 0 (``--max-pixels``)."""
+    try:
+        number = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not an integer") from None
+    if number <= 0:
+        raise argparse.ArgumentTypeError(f"{value} is not above 0")
+    return number
+
+
+def positive_float(value: str) -> float:
+    """A finite number above 0 (``--interval``, seconds)."""
+    try:
+        number = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
+    if not 0 < number < float("inf"):
+        raise argparse.ArgumentTypeError(f"{value} is not a finite number above 0")
+    return number
+
+
+def cron(value: str) -> str:
+    """A cron expression Prefect accepts (``--cron``)."""
+    from prefect.client.schemas.schedules import CronSchedule
+
+    try:
+        CronSchedule(cron=value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a cron expression (e.g. '*/15 * * * *')") from None
+    return value

@@ -1,0 +1,83 @@
+"""The generated results tables: the committed documents equal what the committed metrics make,
+and a metric edited by hand makes the check fail."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import yaml
+
+from ucfnet.cli import main
+from ucfnet.evaluation.results_tables import DOCUMENTS, SOURCES, WEIGHTS_METRICS, block_names, stale_documents
+from ucfnet.evaluation.seeds import NOT_A_VARIANT, SEED_KEY, _flatten
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _copy_project(tmp_path: Path) -> Path:
+    for relative in [*DOCUMENTS, *SOURCES.values()]:
+        source = ROOT / relative
+        if source.exists():
+            (tmp_path / relative).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, tmp_path / relative)
+    if (ROOT / WEIGHTS_METRICS).is_dir():
+        shutil.copytree(ROOT / WEIGHTS_METRICS, tmp_path / WEIGHTS_METRICS)
+    return tmp_path
+
+
+def test_committed_documents_equal_their_generated_tables():
+    assert stale_documents(ROOT) == [], "run `ucfnet results` and commit the documents"
+
+
+def test_readme_and_results_carry_the_default_table():
+    for document in ("README.md", "docs/results.md"):
+        names = block_names((ROOT / document).read_text())
+        assert "default-results" in names, document
+
+
+def test_a_hand_edited_metric_fails_the_check(tmp_path, capsys):
+    project = _copy_project(tmp_path)
+    path = project / "metrics/evaluate.json"
+    payload = json.loads(path.read_text())
+    target = next(iter(payload))
+    payload[target]["pretrained"]["bad2"] += 1.0
+    payload[target]["pretrained"]["d1_all"] += 1.0
+    path.write_text(json.dumps(payload))
+    assert main(["results", "--check", "--root", str(project)]) == 2
+    assert "README.md" in capsys.readouterr().err
+    assert main(["results", "--root", str(project)]) == 0
+    assert main(["results", "--check", "--root", str(project)]) == 0
+
+
+def test_an_unknown_block_is_an_error(tmp_path, capsys):
+    project = _copy_project(tmp_path)
+    readme = project / "README.md"
+    readme.write_text(readme.read_text() + "\n<!-- generated:nope by `ucfnet results`: do not edit -->\n"
+                      "<!-- /generated:nope -->\n")
+    assert main(["results", "--check", "--root", str(project)]) == 2
+    assert "unknown generated block 'nope'" in capsys.readouterr().err
+
+
+def test_committed_seeds_are_the_committed_default():
+    """Every experiment of metrics/seeds.json ran today's params.yaml (but its seed and thread count),
+    and the seed of the committed run reproduces metrics/evaluate.json."""
+    seeds_path = ROOT / SOURCES["seeds"]
+    if not seeds_path.exists():
+        pytest.skip("no metrics/seeds.json committed")
+    seeds = json.loads(seeds_path.read_text())
+    params = _flatten(yaml.safe_load((ROOT / "params.yaml").read_text()))
+    committed_seed = params[SEED_KEY]
+    evaluate = json.loads((ROOT / "metrics/evaluate.json").read_text())
+    for experiment in seeds["experiments"]:
+        differ = {k for k in set(params) | set(experiment["params"])
+                  if params.get(k) != experiment["params"].get(k)} - NOT_A_VARIANT
+        assert not differ, f"{experiment['name']} ran other params: {sorted(differ)}"
+    figures = next(iter(seeds["variants"].values()))
+    index = [e["seed"] for e in seeds["experiments"]].index(committed_seed)
+    for target, per_model in evaluate.items():
+        for model, values in per_model.items():
+            name = f"eval/{target}/{model}/d1_all"
+            assert figures[name]["values"][index] == pytest.approx(values["d1_all"], abs=1e-9), name

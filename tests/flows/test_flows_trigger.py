@@ -1,0 +1,179 @@
+"""Runs that start on arrival (issue 35, item 4): an ingest that adds pairs emits
+``ucfnet.ingest.pairs-added``, and prefect.yaml's trigger on the pipeline deployment starts it.
+
+The end-to-end test is real on every side: a Prefect server (the test harness's, with its trigger
+and action services), ``python -m flows.serve`` serving prefect.yaml's pipeline deployment with its
+trigger, a real ingest of two pairs, and the real pipeline flow on a throwaway two-stage DVC project.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import yaml
+from prefect.cli.deploy._triggers import _initialize_deployment_triggers
+from prefect.client.orchestration import get_client
+from prefect.client.schemas.filters import DeploymentFilter, DeploymentFilterId
+from prefect.events.filters import EventFilter, EventNameFilter, EventOccurredFilter
+from prefect.events.schemas.events import Resource
+from prefect.exceptions import ObjectNotFound
+from prefect.settings import PREFECT_API_URL
+
+from flows.api_server import flush_to_api
+from flows.ingest import DEFAULT_REFRESH, PAIRS_ADDED_EVENT, PIPELINE_STARTED_LABEL, dataset_resource_id, ingest_flow
+from flows.serve import build_deployments, parse_args
+from ucfnet.data.pairs import pair_id_for
+
+PY = sys.executable
+REPO = Path(__file__).resolve().parents[2]
+SPEC = yaml.safe_load((REPO / "prefect.yaml").read_text(encoding="utf-8"))
+PIPELINE_SPEC = next(d for d in SPEC["deployments"] if d["name"] == "ucfnet-pipeline")
+
+
+def _png(path: Path, seed: int) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), np.random.default_rng(seed).integers(0, 255, (6, 8, 3), dtype=np.uint8))
+    return path
+
+
+def _resource(target: str, pipeline_started: bool) -> Resource:
+    return Resource({"prefect.resource.id": dataset_resource_id(target), "prefect.resource.name": target,
+                     PIPELINE_STARTED_LABEL: str(pipeline_started).lower()})
+
+
+def test_the_trigger_is_prefect_yamls_in_serve_and_deploy() -> None:
+    """One definition: prefect.yaml's trigger, read by ``prefect deploy``'s own loader and by flows.serve,
+    matches what the ingest emits for data/ingested when the ingest does not start the pipeline itself."""
+    served = {d.name: d for d in build_deployments(parse_args([]))}
+    (trigger,) = served["ucfnet-pipeline"].triggers
+    (deployed,) = _initialize_deployment_triggers("ucfnet-pipeline", [dict(t) for t in PIPELINE_SPEC["triggers"]])
+    assert trigger == deployed and trigger.enabled and trigger.posture == "Reactive"
+    assert trigger.expect == {PAIRS_ADDED_EVENT} and trigger.parameters == {"force": list(DEFAULT_REFRESH)}
+    assert trigger.match.matches(_resource("data/ingested", pipeline_started=False))
+    assert not trigger.match.matches(_resource("data/ingested", pipeline_started=True))  # no second pipeline
+    assert not trigger.match.matches(_resource("data/elsewhere", pipeline_started=False))
+    assert dataset_resource_id("./data/ingested/") == "ucfnet.dataset.data/ingested"
+    assert all(not d.triggers for name, d in served.items() if name != "ucfnet-pipeline")
+    # the deployed ingest leaves the pipeline to the trigger; --no-pipeline serves no trigger at all
+    assert served["ucfnet-ingest"].parameters["run_pipeline"] is False
+    assert served["ucfnet-ingest"].schedules  # beside its schedule
+    assert all(not d.triggers for d in build_deployments(parse_args(["--no-pipeline"])))
+
+
+def _dvc_project(root: Path) -> None:
+    """Two stages like the real project's: ``target_manifests`` counts the ingested pairs (it does not
+    list data/ingested as a dependency, so only a forced run sees new pairs), ``adapt`` copies the count."""
+    env = {**os.environ, "DVC_NO_ANALYTICS": "1"}
+    root.mkdir()
+    subprocess.run(["git", "init", "-q"], cwd=root, check=True, env=env)
+    subprocess.run([PY, "-m", "dvc", "init", "-q"], cwd=root, check=True, env=env)
+    (root / "step.py").write_text(
+        "import pathlib, sys\n"
+        "name = sys.argv[1]\n"
+        "open('ran.log', 'a').write(name + '\\n')\n"
+        "if name == 'target_manifests':\n"
+        "    n = len(list(pathlib.Path('data/ingested/left').iterdir()))\n"
+        "    pathlib.Path('count.txt').write_text(str(n))\n"
+        "else:\n"
+        "    pathlib.Path('adapted.txt').write_text(pathlib.Path('count.txt').read_text())\n"
+    )
+    (root / "dvc.yaml").write_text(
+        f"stages:\n  target_manifests:\n    cmd: {PY} step.py target_manifests\n    outs:\n      - count.txt\n"
+        f"  adapt:\n    cmd: {PY} step.py adapt\n    deps:\n      - count.txt\n    outs:\n      - adapted.txt\n"
+    )
+
+
+def _wait(what: str, probe: Any, timeout: float, serve: subprocess.Popen[str]) -> Any:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if serve.poll() is not None:
+            raise AssertionError(f"flows.serve exited ({serve.returncode}) while waiting for {what}")
+        found = probe()
+        if found:
+            return found
+        time.sleep(0.5)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def test_ingested_pairs_trigger_a_completed_pipeline_run(prefect_server, tmp_path: Path) -> None:
+    project = tmp_path / "project"
+    _dvc_project(project)
+    inbox = project / "data" / "inbox"
+    ids = sorted(pair_id_for(_png(inbox / "left" / f"cam{k}.png", k), _png(inbox / "right" / f"cam{k}.png", 50 + k))
+                 for k in range(2))
+    # prefect.yaml's pipeline deployment, trigger and all, served alone by the real flows.serve
+    spec = tmp_path / "prefect.yaml"
+    spec.write_text(yaml.safe_dump({**SPEC, "deployments": [PIPELINE_SPEC]}), encoding="utf-8")
+    api_url = PREFECT_API_URL.value()
+    env = {**{k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}, "PREFECT_API_URL": api_url,
+           "PREFECT_HOME": str(tmp_path / "prefect"), "PREFECT_RUNNER_POLL_FREQUENCY": "1",
+           "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1", "DVC_NO_ANALYTICS": "1"}
+    log = (tmp_path / "serve.log").open("w")
+    serve = subprocess.Popen([PY, "-m", "flows.serve", "--spec", str(spec), "--root", str(project)], cwd=REPO,
+                             env=env, stdout=log, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        with get_client(sync_client=True) as client:
+            def served_with_trigger() -> Any:
+                try:
+                    deployment = client.read_deployment_by_name("ucfnet-pipeline/ucfnet-pipeline")
+                except ObjectNotFound:  # not registered yet
+                    return None
+                owned = [a for a in client.read_automations_by_name("ucfnet-pipeline-on-new-pairs")
+                         if a.enabled]
+                return deployment if owned else None
+
+            deployment = _wait("the served deployment and its automation", served_with_trigger, 120, serve)
+            started = time.time()
+            # the harness server is the session's: other tests' ingests emitted their own events before
+            since = EventOccurredFilter(since=datetime.datetime.now(datetime.timezone.utc))
+            state = ingest_flow(root=str(project), min_age_seconds=0, run_pipeline=False, track=False,
+                                return_state=True)
+            assert sorted(state.result()["pair_ids"]) == ids
+            flush_to_api()
+
+            def pairs_added() -> Any:
+                page = client.read_events(EventFilter(event=EventNameFilter(name=[PAIRS_ADDED_EVENT]), occurred=since),
+                                          limit=10)
+                return page.events
+
+            (event,) = _wait("the pairs-added event on the server", pairs_added, 30, serve)
+            assert event.resource.id == "ucfnet.dataset.data/ingested"
+            assert event.resource[PIPELINE_STARTED_LABEL] == "false"
+            assert event.payload["count"] == 2 and sorted(event.payload["pair_ids"]) == ids
+            assert f"prefect.flow-run.{state.state_details.flow_run_id}" in {r.id for r in event.related}
+
+            def completed_run() -> Any:
+                runs = client.read_flow_runs(deployment_filter=DeploymentFilter(
+                    id=DeploymentFilterId(any_=[deployment.id])))
+                return [r for r in runs if r.state and r.state.is_final()]
+
+            (run,) = _wait("the triggered pipeline run to finish", completed_run, 90, serve)
+            triggered_after = time.time() - started
+            # the automation's own record: it ran the deployment because of this event, creating this run
+            executed = client.read_events(EventFilter(event=EventNameFilter(
+                name=["prefect.automation.action.executed"]), occurred=since), limit=10).events
+            assert [{"prefect.event." + str(event.id), "prefect.flow-run." + str(run.id)} <= {r.id for r in e.related}
+                    for e in executed] == [True], executed
+        assert run.state.is_completed(), (run.state, (tmp_path / "serve.log").read_text()[-3000:])
+        assert run.parameters == {"root": str(project), "force": ["target_manifests"]}
+        assert (project / "ran.log").read_text().split() == ["target_manifests", "adapt"]
+        assert (project / "adapted.txt").read_text() == "2"  # the forced rescan saw both new pairs
+        print(f"ingest → event → triggered pipeline run completed in {triggered_after:.1f} s")
+    finally:
+        if serve.poll() is None:
+            os.killpg(serve.pid, signal.SIGINT)
+            try:
+                serve.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(serve.pid, signal.SIGKILL)
+        log.close()
+

@@ -1,0 +1,51 @@
+"""The shipped pre-trained weights: the file its card describes, a safe checkpoint, the default's network."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import torch
+import yaml
+
+from ucfnet.io.checkpoints import load_checkpoint
+from ucfnet.io.checksums import file_checksum
+from ucfnet.models.stereo.network import UCFNet
+
+ROOT = Path(__file__).resolve().parents[1]
+CARD = ROOT / "weights" / "README.md"
+
+
+def _params() -> dict:
+    return yaml.safe_load((ROOT / "params.yaml").read_text())
+
+
+def _shipped() -> Path:
+    return ROOT / _params()["pretrain"]["init_checkpoint"]
+
+
+def test_the_default_starts_from_the_shipped_weights_and_dvc_tracks_them():
+    params = _params()
+    path = params["pretrain"]["init_checkpoint"]
+    assert path.startswith("weights/") and (ROOT / path).is_file()
+    stage = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["pretrain"]
+    assert path in stage["deps"]
+
+
+def test_the_card_names_the_files_sha256():
+    card = CARD.read_text()
+    name = _shipped().name
+    match = re.search(rf"`{re.escape(name)}`.*?SHA-256 `([0-9a-f]{{64}})`", card, re.DOTALL)
+    assert match, f"weights/README.md names no SHA-256 for {name}"
+    assert match.group(1) == file_checksum(_shipped())
+
+
+def test_the_weights_load_under_weights_only_with_the_default_models_architecture():
+    torch.load(_shipped(), map_location="cpu", weights_only=True)  # no arbitrary object unpickled
+    stereo = load_checkpoint(_shipped()).stereo
+    assert isinstance(stereo, UCFNet)
+    model = _params()["model"]
+    for key in ("max_disp", "width", "refinement"):
+        assert stereo.config[key] == model[key], key
+    assert list(stereo.config["cascade_planes"]) == list(model["cascade_planes"])
+    assert stereo.config["activation"] == "mish"  # switch training ended on Mish

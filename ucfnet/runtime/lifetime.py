@@ -1,0 +1,92 @@
+"""A stage process's lifetime: it dies with the process that started it, and one copy runs at a time.
+
+A ``dvc repro`` (or a pipeline flow) killed with SIGKILL cannot stop its stage, which would keep
+training with parent 1 while the next ``dvc repro`` starts a second copy into the same ``runs/``
+folder. :func:`die_with_parent` asks Linux to send SIGTERM to this process when its parent dies
+(``prctl(PR_SET_PDEATHSIG)``; the signal survives ``exec``, so a launcher may set it for the command
+it starts), and :func:`hold_stage_lock` takes an exclusive ``flock`` per stage, so a second copy
+fails at once naming the stage and the holder. Both are no-ops where the OS lacks them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import ctypes.util
+import errno
+import os
+import signal
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from ucfnet.errors import StageBusyError
+
+#: ``PR_SET_PDEATHSIG`` of <linux/prctl.h>
+_PR_SET_PDEATHSIG = 1
+
+
+def _load_prctl() -> Callable[..., int] | None:
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+# Resolved once, at import: a ``preexec_fn`` runs between fork and exec, where loading a library is unsafe.
+_PRCTL = _load_prctl()
+
+#: the stage locks this process holds, by lock file (the open files keep the ``flock``)
+_HELD: dict[str, int] = {}
+
+
+def set_parent_death_signal(signum: int = signal.SIGTERM) -> bool:
+    """Ask the kernel to send ``signum`` to this process when its parent thread ends. Safe as a
+    ``subprocess`` ``preexec_fn``. Returns whether the OS supports it."""
+    return _PRCTL is not None and _PRCTL(_PR_SET_PDEATHSIG, signum, 0, 0, 0) == 0
+
+
+def die_with_parent() -> None:
+    """SIGTERM this process when its parent dies; exit at once if the parent is already gone
+    (it died before the request took effect, so no signal will ever come)."""
+    parent = os.getppid()
+    if set_parent_death_signal() and parent != 1 and os.getppid() != parent:
+        raise SystemExit(128 + signal.SIGTERM)
+
+
+def lock_path(locks: Path, stage: str) -> Path:
+    """The lock file of ``stage`` (a DVC address such as ``predict@r1``) under ``locks``."""
+    return locks / f"{stage.replace('/', '_').replace(':', '_')}.lock"
+
+
+def hold_stage_lock(locks: Path, stage: str) -> Path:
+    """Hold ``stage``'s lock for the rest of this process (the kernel drops it when the process ends,
+    however it ends). Raises :class:`StageBusyError` naming the stage and the holder's pid when
+    another process holds it. Returns the lock file."""
+    import fcntl
+
+    path = lock_path(locks, stage)
+    if str(path.absolute()) in _HELD:
+        return path
+    locks.mkdir(parents=True, exist_ok=True)
+    descriptor = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as error:
+        os.close(descriptor)
+        if error.errno not in (errno.EAGAIN, errno.EACCES):
+            raise
+        raise StageBusyError(f"stage {stage} is already running (pid {_holder(path)}, lock {path});"
+                             " wait for it to end or stop that process first") from None
+    os.ftruncate(descriptor, 0)
+    os.write(descriptor, f"{os.getpid()}\n".encode())
+    _HELD[str(path.absolute())] = descriptor
+    return path
+
+
+def _holder(path: Path) -> str:
+    with contextlib.suppress(OSError):
+        return path.read_text(encoding="utf-8").strip() or "unknown"
+    return "unknown"
