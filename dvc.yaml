@@ -350,6 +350,7 @@ stages:
         - ucfnet/pseudo_labels/__init__.py
         - ucfnet/pseudo_labels/classical.py
         - ucfnet/pseudo_labels/filters.py
+        - ucfnet/pseudo_labels/label_sources.py
         - ucfnet/pseudo_labels/store.py
         - ucfnet/runtime/__init__.py
         - ucfnet/runtime/allocator.py
@@ -375,6 +376,9 @@ stages:
             persist: true
       metrics:
         - metrics/rounds/${key}/labels.json:
+            cache: false
+            persist: true
+        - metrics/rounds/${key}/label_sources.json:  # each label source at its own cut and at equal density
             cache: false
             persist: true
 
@@ -600,6 +604,7 @@ stages:
       - runs/area_net/model.pt
       - runs/iterate
       - runs/mono
+      - metrics/rounds           # the filter stages' label_sources.json (the report's label-source table)
     params:
       - common.device
       - common.max_pixels

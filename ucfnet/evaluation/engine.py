@@ -31,6 +31,7 @@ from ucfnet.evaluation.report import (
     PseudoLabelRow,
     RoundRow,
     cross_domain_table,
+    label_sources_table,
     mono_table,
     pseudo_label_table,
     round_table,
@@ -412,6 +413,9 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
         tables = [cross_domain_table(metrics, headlines)]
         if label_rows:
             tables.append(pseudo_label_table(label_rows))
+        sources = _read_label_sources(config.rounds)
+        if sources:
+            tables.append(label_sources_table(sources))
         tables.append(round_table(iteration_rows, headlines))
         if any(aucs.values()):
             tables.append(sparsification_table(aucs))
@@ -456,16 +460,26 @@ def _round_rows(
     return rows
 
 
+def _read_label_sources(rounds: Sequence[RoundInputs]) -> dict[str, Any]:
+    """round → its ``label_sources.json``, for the rounds that have one."""
+    return {entry.name: _read_json_object(Path(entry.label_sources_path), "filter stage's label-source comparison")
+            for entry in rounds if entry.label_sources_path is not None and Path(entry.label_sources_path).is_file()}
+
+
 def _read_mono_metrics(path: Path | None) -> dict[str, Any] | None:
     if path is None:
         return None
     path = Path(path)
     if not path.is_file():
         raise InputFileError(f"{path}: file not found (expected the monocular metrics JSON of mono_train)")
+    return _read_json_object(path, "monocular metrics")
+
+
+def _read_json_object(path: Path, what: str) -> dict[str, Any]:
     try:
         payload = json.loads(path.read_text())
     except json.JSONDecodeError as error:
-        raise InputFileError(f"{path}: not valid JSON ({error}); expected the monocular metrics") from error
+        raise InputFileError(f"{path}: not valid JSON ({error}); expected the {what}") from error
     if not isinstance(payload, dict):
-        raise InputFileError(f"{path}: expected a JSON object of monocular metrics")
+        raise InputFileError(f"{path}: expected a JSON object of the {what}")
     return payload

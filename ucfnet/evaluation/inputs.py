@@ -30,11 +30,13 @@ SOURCE_LABELS = {
 
 @dataclass
 class RoundInputs:
-    """One adaptation round: its name, its ``labels.parquet`` and its prediction store."""
+    """One adaptation round: its name, its ``labels.parquet``, its prediction store and the filter
+    stage's comparison of label sources (``label_sources.json``, :mod:`ucfnet.pseudo_labels.label_sources`)."""
 
     name: str
     labels_path: Path
     predictions_dir: Path | None = None
+    label_sources_path: Path | None = None
 
 
 @dataclass

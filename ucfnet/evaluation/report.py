@@ -175,6 +175,41 @@ def pseudo_label_table(rows: Sequence[PseudoLabelRow]) -> Table:
     )
 
 
+#: the label sources of ``label_sources.json`` in table order, and how each is printed
+LABEL_SOURCES = {"sgbm": "SGBM (LRC)", "u_area": "U_area", "u_pixel": "U_pixel", "round_filter": "round's filter"}
+
+
+def label_sources_table(sources: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> Table:
+    """Each label source of each round and target: its own cut, and at SGBM's and the round filter's
+    densities (``sources``: round → target → :func:`ucfnet.pseudo_labels.label_sources.compare_sources`)."""
+    def pct(value: Any) -> Any:
+        return None if value is None else 100.0 * value
+
+    rows = []
+    for round_name, targets in sources.items():
+        for target, figures in targets.items():
+            own = figures["own_cut"]
+            at_sgbm, at_round = figures["at_sgbm_density"], figures["at_round_filter_density"]
+            for key, label in LABEL_SOURCES.items():
+                cut = own.get(key, {})
+                sgbm_d, round_d = at_sgbm.get(key, {}), at_round.get(key, {})
+                rows.append([round_name, target, label, pct(cut.get("density")), cut.get("label_d1_all"),
+                             pct(sgbm_d.get("density")), sgbm_d.get("label_d1_all"),
+                             pct(round_d.get("density")), round_d.get("label_d1_all")])
+    return Table(
+        "Label sources per round",
+        ["Round", "Target", "Source", "Own cut: density (%)", "Own cut: label D1_all (%)",
+         "At SGBM's density: density (%)", "label D1_all (%)", "At the round filter's density: density (%)",
+         "label D1_all (%)"],
+        rows,
+        "What each confidence signal of the round's predicting model would label. Own cut: SGBM's 1 px "
+        "left-right check, U_area < 0.2 (the paper's), the round's configured filter. At equal density: "
+        "each source keeps its surest pixels (SGBM ranked by its left-right discrepancy, never beyond its "
+        "coverage; U_area and U_pixel by the network's uncertainty) until it labels as many pixels as SGBM's "
+        "own cut, or as the round's filter. Pixels of pairs with ground truth, pooled per target.",
+    )
+
+
 def round_table(rows: Sequence[RoundRow], headlines: Mapping[str, str]) -> Table:
     """The iteration table: iteration 0 is the pretrained model, k the model after round k."""
     targets = list(headlines)
