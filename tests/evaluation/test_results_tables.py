@@ -11,14 +11,22 @@ import pytest
 import yaml
 
 from ucfnet.cli import main
-from ucfnet.evaluation.results_tables import DOCUMENTS, SOURCES, WEIGHTS_METRICS, block_names, stale_documents
-from ucfnet.evaluation.seeds import NOT_A_VARIANT, SEED_KEY, _flatten
+from ucfnet.evaluation.results_tables import (
+    DOCUMENTS,
+    LABEL_SOURCES,
+    SOURCES,
+    WEIGHTS_METRICS,
+    block_names,
+    stale_documents,
+)
+from ucfnet.evaluation.seeds import NOT_A_VARIANT, SEED_KEY, _flatten, default_variant, per_seed
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def _copy_project(tmp_path: Path) -> Path:
-    for relative in [*DOCUMENTS, *SOURCES.values()]:
+    label_sources = [path.relative_to(ROOT).as_posix() for path in ROOT.glob(LABEL_SOURCES)]
+    for relative in [*DOCUMENTS, *SOURCES.values(), *label_sources]:
         source = ROOT / relative
         if source.exists():
             (tmp_path / relative).parent.mkdir(parents=True, exist_ok=True)
@@ -62,22 +70,27 @@ def test_an_unknown_block_is_an_error(tmp_path, capsys):
 
 
 def test_committed_seeds_are_the_committed_default():
-    """Every experiment of metrics/seeds.json ran today's params.yaml (but its seed and thread count),
-    and the seed of the committed run reproduces metrics/evaluate.json."""
+    """The default's experiments in metrics/seeds.json ran today's params.yaml (but their seed and
+    thread count), every other variant differs from it only in the rounds, and the seed of the
+    committed run reproduces metrics/evaluate.json."""
     seeds_path = ROOT / SOURCES["seeds"]
     if not seeds_path.exists():
         pytest.skip("no metrics/seeds.json committed")
     seeds = json.loads(seeds_path.read_text())
-    params = _flatten(yaml.safe_load((ROOT / "params.yaml").read_text()))
-    committed_seed = params[SEED_KEY]
-    evaluate = json.loads((ROOT / "metrics/evaluate.json").read_text())
+    raw_params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params = _flatten(raw_params)
+    default = default_variant(seeds, raw_params)
+    assert default is not None, "no variant of metrics/seeds.json ran params.yaml"
     for experiment in seeds["experiments"]:
         differ = {k for k in set(params) | set(experiment["params"])
                   if params.get(k) != experiment["params"].get(k)} - NOT_A_VARIANT
-        assert not differ, f"{experiment['name']} ran other params: {sorted(differ)}"
-    figures = next(iter(seeds["variants"].values()))
-    index = [e["seed"] for e in seeds["experiments"]].index(committed_seed)
+        if experiment["variant"] == default:
+            assert not differ, f"{experiment['name']} ran other params: {sorted(differ)}"
+        else:
+            assert differ and all(k.startswith("rounds.") for k in differ), (experiment["name"], sorted(differ))
+    evaluate = json.loads((ROOT / "metrics/evaluate.json").read_text())
     for target, per_model in evaluate.items():
         for model, values in per_model.items():
             name = f"eval/{target}/{model}/d1_all"
-            assert figures[name]["values"][index] == pytest.approx(values["d1_all"], abs=1e-9), name
+            committed = per_seed(seeds, default, name)[params[SEED_KEY]]
+            assert committed == pytest.approx(values["d1_all"], abs=1e-9), name

@@ -8,7 +8,14 @@ import pytest
 
 from ucfnet.cli import main
 from ucfnet.errors import InputFileError
-from ucfnet.evaluation.seeds import experiments_from_exp_show, seed_report, spreads
+from ucfnet.evaluation.seeds import (
+    default_variant,
+    experiments_from_exp_show,
+    per_seed,
+    seed_report,
+    seeds_payload,
+    spreads,
+)
 
 
 def _rev(name: str, seed: int, filt: str, bad2: float, auc: float) -> dict:
@@ -81,3 +88,32 @@ def test_names_keep_only_the_named_experiments(tmp_path, capsys):
     assert "| rounds.r1.filter=area | r1 | 42.00 ± 2.83 (2) |" in out
     assert main(["seeds", "--exp-show", str(saved), "--names", "a0", "nope"]) == 2
     assert "nope" in capsys.readouterr().err
+
+
+def test_default_variant_is_the_one_that_ran_params_and_values_pair_by_seed():
+    payload = seeds_payload(experiments_from_exp_show(_payload()))
+    params = {"common": {"seed": 5, "num_threads": 2}, "rounds": {"r1": {"filter": "area"}},
+              "model": {"cascade_planes": [16, 12]}}
+    assert default_variant(payload, params) == "rounds.r1.filter=area"
+    assert default_variant(payload, {**params, "rounds": {"r1": {"filter": "pixel"}}}) is None
+    figure = "eval/middlebury-motorcycle/r1/bad2"
+    assert per_seed(payload, "rounds.r1.filter=area", figure) == {0: 40.0, 1: 44.0}
+    assert per_seed(payload, "rounds.r1.filter=area", "no/such/figure") == {}
+
+
+def test_the_comparison_block_pairs_the_default_with_every_other_variant():
+    from ucfnet.evaluation.results_tables import Sources, auc_table, comparison_table
+
+    payload = seeds_payload(experiments_from_exp_show(_payload()))
+    params = {"common": {"seed": 0, "num_threads": 2}, "model": {"cascade_planes": [16, 12]},
+              "rounds": {"r1": {"filter": "sgbm"}}}
+    evaluate = {"middlebury-motorcycle": {"pretrained": {"bad2": 30.0}, "r1": {"bad2": 20.0}}}
+    sources = Sources(evaluate=evaluate, iterate={"final_round": "r1"},
+                      sparsification={"middlebury-motorcycle": {"U_area": 18.0, "U_pixel": 20.0, "LRC": 25.0}},
+                      mono={}, seeds=payload, params=params, weights=None)
+    table = comparison_table(sources)
+    # the default (sgbm) against area: 20 − 40 and 22 − 44, paired per seed
+    assert "| final model, motorcycle (real) bad-2 | `rounds.r1.filter=area` | 21.00 ± 1.41 % | 42.00 ± 2.83 % |" \
+           " -21.00 ± 1.41 (2 seeds) |" in table
+    # no LRC AUC in these seeds: the ordering cannot be checked
+    assert auc_table(sources).splitlines()[-1].endswith("| — |")

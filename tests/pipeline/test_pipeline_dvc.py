@@ -64,19 +64,23 @@ def _project_files() -> list[str]:
     return [name for name in listed if name and not name.startswith(skip) and (ROOT / name).is_file()]
 
 
-@pytest.fixture(scope="module")
-def project(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A git + DVC copy of the repository with the tiny profile as params.yaml."""
-    copy = tmp_path_factory.mktemp("ucfnet-repo")
+def make_project(copy: Path, params_text: str, message: str) -> Path:
+    """A git + DVC copy of the repository in ``copy`` with ``params_text`` as params.yaml, committed."""
     for name in _project_files():
         target = copy / name
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(ROOT / name, target)
-    shutil.copy2(TINY, copy / "params.yaml")
+    (copy / "params.yaml").write_text(params_text)
     run(["git", "init", "-q"], copy)
     run(["git", "add", "-A"], copy)
-    run(["git", "commit", "-qm", "tiny profile"], copy)
+    run(["git", "commit", "-qm", message], copy)
     return copy
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A git + DVC copy of the repository with the tiny profile as params.yaml."""
+    return make_project(tmp_path_factory.mktemp("ucfnet-repo"), TINY.read_text(), "tiny profile")
 
 
 @pytest.fixture(scope="module")

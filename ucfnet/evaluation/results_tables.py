@@ -18,15 +18,17 @@ from __future__ import annotations
 
 import json
 import re
+import statistics
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from ucfnet.errors import InputFileError
-from ucfnet.evaluation.seeds import AUC_SOURCES
+from ucfnet.evaluation.seeds import AUC_SOURCES, default_variant, per_seed
 from ucfnet.headline import headline_metric
 from ucfnet.mono.kinds import MONO_KINDS
 
@@ -43,6 +45,8 @@ SOURCES = {
 }
 #: the card's metrics of the shipped weights: one ``ucfnet evaluate --json`` file a dataset
 WEIGHTS_METRICS = "weights/metrics"
+#: each round's label sources (the filter stage's ``label_sources.json``), by round folder
+LABEL_SOURCES = "metrics/rounds/*/label_sources.json"
 
 _BLOCK = re.compile(r"(<!-- generated:(?P<name>[a-z0-9-]+) by `ucfnet results`: do not edit -->\n)"
                     r"(?P<body>.*?)"
@@ -69,6 +73,7 @@ class Sources:
     seeds: Mapping[str, Any] | None
     params: Mapping[str, Any]
     weights: Mapping[str, Any] | None
+    label_sources: Mapping[str, Any] | None = None
 
     @classmethod
     def load(cls, root: Path) -> Sources:
@@ -77,6 +82,7 @@ class Sources:
         loaded = {key: _read(root / path, optional=key == "seeds") for key, path in SOURCES.items()}
         folder = root / WEIGHTS_METRICS
         loaded["weights"] = {path.stem: _read(path) for path in sorted(folder.glob("*.json"))} or None
+        loaded["label_sources"] = {path.parent.name: _read(path) for path in sorted(root.glob(LABEL_SOURCES))} or None
         return cls(**loaded)
 
 
@@ -125,17 +131,25 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     return "\n".join(lines)
 
 
-def _default_variant(seeds: Mapping[str, Any] | None) -> Mapping[str, Any] | None:
-    if not seeds:
+def _default_name(sources: Sources) -> str | None:
+    """The seeds' variant that is the committed default: the one that ran params.yaml."""
+    if not sources.seeds:
         return None
-    variants = seeds.get("variants") or {}
-    return variants.get("default") or (next(iter(variants.values())) if len(variants) == 1 else None)
+    variants = sources.seeds.get("variants") or {}
+    if len(variants) == 1:
+        return next(iter(variants))
+    return default_variant(sources.seeds, sources.params)
+
+
+def _default_variant(sources: Sources) -> Mapping[str, Any] | None:
+    name = _default_name(sources)
+    return None if name is None else (sources.seeds.get("variants") or {}).get(name)
 
 
 def default_table(sources: Sources) -> str:
     """Each model of the default on every target: the committed run and mean ± std over the seeds."""
     final = sources.iterate.get("final_round") or list(sources.params["rounds"])[-1]
-    figures = _default_variant(sources.seeds)
+    figures = _default_variant(sources)
     models = [("pretrained", "pre-trained (the pipeline's start, before any target pixel)")]
     models += [(name, _round_label(sources.params, name, final)) for name in sources.params["rounds"]]
     models += [("sgbm", "OpenCV SGBM + left-right check (holes counted as errors)")]
@@ -143,7 +157,7 @@ def default_table(sources: Sources) -> str:
     header = ["model"]
     for target in targets:
         label = f"{TARGET_LABELS.get(target, target)} {METRIC_NAMES[headline_metric(target)]}"
-        header += [f"{label}: committed run", _n_seeds(sources.seeds)]
+        header += [f"{label}: committed run", _n_seeds(sources)]
     rows = []
     for model, label in models:
         row = [label]
@@ -155,25 +169,38 @@ def default_table(sources: Sources) -> str:
     return _table(header, rows)
 
 
-def _n_seeds(seeds: Mapping[str, Any] | None) -> str:
-    if not seeds:
+def _n_seeds(sources: Sources) -> str:
+    if not sources.seeds:
         return "seeds: none committed"
-    found = sorted(e["seed"] for e in seeds.get("experiments") or [])
+    default = _default_name(sources)
+    found = sorted(e["seed"] for e in sources.seeds.get("experiments") or [] if e.get("variant") == default)
     return f"mean ± std, seeds {', '.join(str(s) for s in found)}"
 
 
 def auc_table(sources: Sources) -> str:
     """The sparsification AUC of each uncertainty (lower is better) on the pre-trained model."""
-    figures = _default_variant(sources.seeds)
+    figures = _default_variant(sources)
     rows = []
     for target in _targets(sources):
         committed = sources.sparsification.get(target) or {}
         rows.append([TARGET_LABELS.get(target, target)]
                     + [f"{committed[s]:.2f}" if s in committed else "—" for s in AUC_SOURCES]
-                    + [_spread(figures, f"auc/{target}/{s}", unit="") for s in AUC_SOURCES])
-    header = ["target"] + [f"{s}, committed run" for s in AUC_SOURCES] + [f"{s}, {_n_seeds(sources.seeds)}"
+                    + [_spread(figures, f"auc/{target}/{s}", unit="") for s in AUC_SOURCES]
+                    + [_ordering_holds(sources, target)])
+    header = ["target"] + [f"{s}, committed run" for s in AUC_SOURCES] + [f"{s}, {_n_seeds(sources)}"
                                                                        for s in AUC_SOURCES]
-    return _table(header, rows)
+    return _table([*header, " < ".join(AUC_SOURCES) + " in"], rows)
+
+
+def _ordering_holds(sources: Sources, target: str) -> str:
+    """In how many of the default's seeds the AUCs keep the order of AUC_SOURCES (the paper's)."""
+    default = _default_name(sources)
+    if default is None:
+        return "—"
+    by_source = [per_seed(sources.seeds, default, f"auc/{target}/{s}") for s in AUC_SOURCES]
+    seeds = sorted(set.intersection(*(set(values) for values in by_source)), key=str)
+    holds = sum(all(a[seed] < b[seed] for a, b in pairwise(by_source)) for seed in seeds)
+    return f"{holds} of {len(seeds)} seeds" if seeds else "—"
 
 
 def label_table(sources: Sources) -> str:
@@ -188,9 +215,70 @@ def label_table(sources: Sources) -> str:
     return _table(["round", "labels", "target", "density", "label D1", "label EPE"], rows)
 
 
+def _paired(first: Mapping[Any, float], second: Mapping[Any, float]) -> str:
+    """first − second over the seeds both have: mean ± sample std (n)."""
+    differences = [first[seed] - second[seed] for seed in sorted(set(first) & set(second), key=str)]
+    if not differences:
+        return "—"
+    if len(differences) < 2:
+        return f"{differences[0]:+.2f} (one seed: no spread)"
+    return f"{statistics.fmean(differences):+.2f} ± {statistics.stdev(differences):.2f} ({len(differences)} seeds)"
+
+
+def comparison_table(sources: Sources) -> str:
+    """The default's final model against every other committed variant's, paired per seed, and the
+    monocular network on the final labels against the one on ground truth."""
+    default = _default_name(sources)
+    variants = list((sources.seeds or {}).get("variants") or {})
+    if default is None:
+        return "No seeds of the default committed: nothing to compare."
+    final = sources.iterate.get("final_round") or list(sources.params["rounds"])[-1]
+    rows = []
+    for other in (v for v in variants if v != default):
+        for target in _targets(sources):
+            metric = headline_metric(target)
+            figure = f"eval/{target}/{final}/{metric}"
+            mine, theirs = per_seed(sources.seeds, default, figure), per_seed(sources.seeds, other, figure)
+            rows.append([f"final model, {TARGET_LABELS.get(target, target)} {METRIC_NAMES[metric]}", f"`{other}`",
+                         _spread(_default_variant(sources), figure), _spread(sources.seeds["variants"][other], figure),
+                         _paired(mine, theirs)])
+    mono = [per_seed(sources.seeds, default, f"mono/{kind}/abs_rel") for kind in ("pseudo_label", "ground_truth")]
+    if all(mono):
+        figures = _default_variant(sources)
+        rows.append(["mono AbsRel, `pseudo_label` against `ground_truth`", "the default itself",
+                     _spread(figures, "mono/pseudo_label/abs_rel", unit=""),
+                     _spread(figures, "mono/ground_truth/abs_rel", unit=""), _paired(*mono)])
+    return _table(["figure", "compared with", "default", "compared", "default − compared, paired per seed"], rows)
+
+
+def label_sources_table(sources: Sources) -> str:
+    """Each round's label sources at equal density (the filter stage's ``label_sources.json``)."""
+    if not sources.label_sources:
+        return "No `metrics/rounds/*/label_sources.json` committed."
+
+    def cell(figures: Mapping[str, Any] | None) -> str:
+        if not figures:
+            return "—"
+        return f"{_pct(figures.get('label_d1_all'))} at {100 * figures['density']:.1f} %"
+
+    rows = []
+    for name, per_target in sources.label_sources.items():
+        section = sources.params["rounds"].get(name, {})
+        for target, figures in per_target.items():
+            own, at_sgbm, at_filter = (figures["own_cut"], figures["at_sgbm_density"],
+                                       figures["at_round_filter_density"])
+            rows.append([name, TARGET_LABELS.get(target, target), cell(own.get("sgbm")),
+                         cell(at_sgbm.get("u_area")), cell(at_sgbm.get("u_pixel")),
+                         f"`{section.get('filter')}` t = {section.get('threshold')}: {cell(own.get('round_filter'))}",
+                         cell(at_filter.get("sgbm")), cell(at_filter.get("u_area"))])
+    return _table(["round", "target", "SGBM (LRC ≤ 1 px)", "U_area at SGBM's density",
+                   "U_pixel at SGBM's density", "the round's filter", "SGBM at the filter's density",
+                   "U_area at the filter's density"], rows)
+
+
 def mono_table(sources: Sources) -> str:
     """The monocular networks of the committed run and over the seeds (AbsRel, RMSE)."""
-    figures = _default_variant(sources.seeds)
+    figures = _default_variant(sources)
     rows = []
     for kind in MONO_KINDS:
         values = sources.mono.get(kind)
@@ -198,7 +286,7 @@ def mono_table(sources: Sources) -> str:
             continue
         rows.append([f"`{kind}`", f"{values['abs_rel']:.3f}", f"{values['rmse']:.3f}",
                      _spread(figures, f"mono/{kind}/abs_rel", unit=""), _spread(figures, f"mono/{kind}/rmse", unit="")])
-    seeds = _n_seeds(sources.seeds)
+    seeds = _n_seeds(sources)
     return _table(["mono trained on", "AbsRel, committed run", "RMSE (m), committed run", f"AbsRel, {seeds}",
                    f"RMSE (m), {seeds}"], rows)
 
@@ -224,6 +312,8 @@ BLOCKS: dict[str, Callable[[Sources], str]] = {
     "default-aucs": auc_table,
     "default-labels": label_table,
     "default-mono": mono_table,
+    "default-comparison": comparison_table,
+    "default-label-sources": label_sources_table,
     "weights-metrics": weights_table,
 }
 

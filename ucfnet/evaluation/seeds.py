@@ -232,6 +232,25 @@ def seeds_payload(experiments: Sequence[Experiment]) -> dict[str, Any]:
     }
 
 
+def default_variant(payload: Mapping[str, Any], params: Mapping[str, Any]) -> str | None:
+    """The variant of a :func:`seeds_payload` whose experiments ran ``params`` (a parsed params.yaml)
+    but for the seed and the thread count; None when no variant did."""
+    flat = _flatten(params)
+    for experiment in payload.get("experiments") or []:
+        ran = experiment.get("params") or {}
+        if all(flat.get(key) == ran.get(key) for key in set(flat) | set(ran) if key not in NOT_A_VARIANT):
+            return experiment.get("variant")
+    return None
+
+
+def per_seed(payload: Mapping[str, Any], variant: str, figure: str) -> dict[Any, float]:
+    """``{seed: value}`` of one figure of one variant of a :func:`seeds_payload` (empty when a seed's
+    value is missing, so values are never paired with the wrong seed)."""
+    seeds = [e["seed"] for e in payload.get("experiments") or [] if e.get("variant") == variant]
+    values = ((payload.get("variants") or {}).get(variant) or {}).get(figure, {}).get("values") or []
+    return dict(zip(seeds, values)) if len(values) == len(seeds) else {}
+
+
 def seed_report(experiments: Sequence[Experiment]) -> str:
     """Every seed table as one markdown document."""
     if not experiments:
