@@ -1,9 +1,9 @@
 """DVC stage `mono_train`: a monocular depth network trained on pseudo-labels alone.
 
-The labels are made on the mono pairs by ``mono.filter`` (null: the final round's filter). In the
-default profile that is ``sgbm``: SGBM's own disparities where its left-right check passes, so the
-stereo model plays no part in them; in ``params/paper.yaml`` it is ``area``: the final stereo model's
-predictions where its U_area < 0.2.
+The labels are made on the mono pairs by ``mono.filter`` (null: the final round's filter) from the
+final stereo model's predictions. In the default profile that is ``sgbm_area``: its disparities where
+its U_area < 0.2 or where SGBM passes its left-right check and agrees with it within 1 px; in
+``params/paper.yaml`` it is ``area``: its disparities where U_area < 0.2.
 
 With ``mono.compare`` it also trains the same network, with the same schedule, on the ground truth
 and on the dense unfiltered predictions (the paper's comparison), all scored on held-out images,

@@ -3,9 +3,10 @@
 Supervision sets for the comparison (same schedule for each, evaluated on held-out images):
 
 * ``pseudo_label`` — labels made on the mono pairs by ``mono.filter`` (null: the final round's
-  filter): for ``sgbm`` (the default profile) SGBM's own disparities where its left-right check
-  passes, the stereo model playing no part; for ``area`` (``params/paper.yaml``) the final stereo
-  model's predictions where U_area < t (the paper's "unsupervised" monocular result);
+  filter) from the final stereo model's predictions: for ``sgbm_area`` (the default profile) its
+  disparities where its U_area < t or where SGBM passes its left-right check and agrees with it
+  within 1 px; for ``area`` (``params/paper.yaml``) its disparities where U_area < t (the paper's
+  "unsupervised" monocular result); for ``sgbm`` SGBM's own disparities, the stereo model playing no part;
 * ``ground_truth`` — the target's ground-truth disparity (the supervised reference);
 * ``dense`` — the final model's dense, unfiltered predictions (what filtering is for);
 * ``pseudo_label_full``, ``dense_full`` (``mono.transductive``) — the paper's "_full" rows: the same
