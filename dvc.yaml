@@ -350,7 +350,6 @@ stages:
         - ucfnet/pseudo_labels/__init__.py
         - ucfnet/pseudo_labels/classical.py
         - ucfnet/pseudo_labels/filters.py
-        - ucfnet/pseudo_labels/label_sources.py
         - ucfnet/pseudo_labels/store.py
         - ucfnet/runtime/__init__.py
         - ucfnet/runtime/allocator.py
@@ -378,7 +377,60 @@ stages:
         - metrics/rounds/${key}/labels.json:
             cache: false
             persist: true
-        - metrics/rounds/${key}/label_sources.json:  # each label source at its own cut and at equal density
+
+  label_sources:
+    foreach: ${rounds}
+    do:
+      desc: Each label source (SGBM, U_area, U_pixel, the round's filter) at its own cut and at equal density.
+      cmd: python -m stages.label_sources --round ${key}
+      deps:
+        - stages/__init__.py
+        - stages/label_sources.py
+        - ucfnet/__init__.py
+        - ucfnet/config.py
+        - ucfnet/data/__init__.py
+        - ucfnet/data/formats.py
+        - ucfnet/data/manifest.py
+        - ucfnet/data/pairs.py
+        - ucfnet/data/specs.py
+        - ucfnet/errors.py
+        - ucfnet/evaluation/__init__.py
+        - ucfnet/evaluation/label_sources.py
+        - ucfnet/inference/__init__.py
+        - ucfnet/inference/store.py
+        - ucfnet/io/__init__.py
+        - ucfnet/io/atomic.py
+        - ucfnet/io/checksums.py
+        - ucfnet/io/jsonio.py
+        - ucfnet/io/pixel_limit.py
+        - ucfnet/io/tables.py
+        - ucfnet/metrics.py
+        - ucfnet/models/__init__.py
+        - ucfnet/models/ops/__init__.py
+        - ucfnet/models/ops/switch.py
+        - ucfnet/pseudo_labels/__init__.py
+        - ucfnet/pseudo_labels/classical.py
+        - ucfnet/pseudo_labels/filters.py
+        - ucfnet/pseudo_labels/store.py
+        - ucfnet/runtime/__init__.py
+        - ucfnet/runtime/allocator.py
+        - ucfnet/runtime/datasets.py
+        - ucfnet/runtime/devices.py
+        - ucfnet/runtime/lifetime.py
+        - ucfnet/runtime/paths.py
+        - ucfnet/runtime/precision.py
+        - ucfnet/runtime/seeding.py
+        - ucfnet/runtime/stage.py
+        - data/manifests/targets
+        - data/synthetic               # the images: SGBM runs on them
+        - data/middlebury-motorcycle
+        - runs/rounds/${key}/predictions
+        - runs/rounds/${key}/labels
+      params:
+        - common.max_pixels
+        - sgbm
+      metrics:
+        - metrics/rounds/${key}/label_sources.json:
             cache: false
             persist: true
 
@@ -604,7 +656,7 @@ stages:
       - runs/area_net/model.pt
       - runs/iterate
       - runs/mono
-      - metrics/rounds           # the filter stages' label_sources.json (the report's label-source table)
+      - metrics/rounds           # label_sources@rK's label_sources.json (the report's label-source table)
     params:
       - common.device
       - common.max_pixels

@@ -85,9 +85,10 @@ rounds:
   r1:
     predict_model: runs/area_net/model.pt
     init_model: runs/area_net/model.pt
-    filter: sgbm          # SGBM pixels that pass its left-right check within t px: the classical proxy
-                          # (not the paper's; paper: area, U_area < 0.2 — params/paper.yaml, docs/training.md)
-    threshold: 1.0
+    filter: sgbm_area     # the network's disparity where U_area < t, or where SGBM passes its left-right
+    threshold: 0.2        # check and agrees with the network within 1 px: UCFNet's area uncertainty with the
+                          # classical proxy (paper: area alone, U_area < 0.2 — params/paper.yaml; the SGBM-only
+                          # rounds side by side: docs/results.md)
     epochs: 14            # trunk, refinement frozen (paper 50 at lr 1e-3)
     lr: 0.0005
     refine_epochs: 1      # refinement alone (paper 50, lr 1e-4)
@@ -102,8 +103,8 @@ rounds:
     predict_model: runs/rounds/r1/model.pt
     init_model: runs/rounds/r1/model.pt  # round 1's model trained on; measured better here than the paper's
                                          # reading (the pre-trained model again, params/paper.yaml): docs/results.md
-    filter: sgbm          # round 1's SGBM-LRC labels again: measured better here than `sgbm_area` 0.4
-    threshold: 1.0        # (synthetic target −1.03 ± 0.41 D1 over 3 seeds, paired): docs/results.md
+    filter: sgbm_area     # as round 1, now from round 1's model: its own U_area and its agreement with SGBM
+    threshold: 0.2        # choose the labels, so they differ from round 1's and come from the better model
     epochs: 12
     lr: 0.0001            # a gentle second pass from round 1's model (5e-4 undid round 1's gain here:
                           # docs/results.md)

@@ -3,7 +3,7 @@
 How the default's `sgbm_area` at 0.2 was chosen (docs/results.md, 2026-12-20): on round K's prediction
 store (``runs/rounds/rK/predictions``), pooled per target with ground truth, every rule's density and
 label D1 at U_area thresholds 0.1 … 0.5, beside SGBM's own labels and the equal-density comparison of
-``ucfnet.pseudo_labels.label_sources``:
+``ucfnet.evaluation.label_sources``:
 
 * ``sgbm_area``: the filter of that name (network disparity where U_area < t, or SGBM passes LRC and agrees);
 * ``fill``: SGBM's LRC pixels with SGBM's disparity, its holes filled by the network where U_area < t;
@@ -21,10 +21,10 @@ import numpy as np
 
 from ucfnet.config import load_params
 from ucfnet.data.formats import read_disparity
+from ucfnet.evaluation.label_sources import PixelSet, compare_sources, pool
 from ucfnet.inference.store import read_prediction, read_prediction_table
 from ucfnet.pseudo_labels.classical import DEFAULT_LRC_THRESHOLD, pair_sgbm
 from ucfnet.pseudo_labels.filters import keep_below, label_quality, sgbm_area_mask, sgbm_lrc_mask
-from ucfnet.pseudo_labels.label_sources import PixelSet, compare_sources, pool
 from ucfnet.runtime.datasets import target_pairs
 from ucfnet.runtime.paths import round_dir
 

@@ -1,12 +1,10 @@
-"""DVC stage `filter@rK`: keep the pixels round K's filter trusts; write KITTI PNG labels and Parquet metadata,
-and every label source's quality beside the filter's (``label_sources.json``)."""
+"""DVC stage `filter@rK`: keep the pixels round K's filter trusts; write KITTI PNG labels and Parquet metadata."""
 
 from __future__ import annotations
 
 from ucfnet.config import params_hash
 from ucfnet.io.checksums import file_checksum
 from ucfnet.io.jsonio import write_json
-from ucfnet.pseudo_labels.label_sources import round_label_sources
 from ucfnet.pseudo_labels.store import write_round_labels
 from ucfnet.runtime.datasets import target_pairs
 from ucfnet.runtime.paths import METRICS, round_dir
@@ -18,9 +16,8 @@ def main() -> None:
     ctx = start_stage(f"filter@{round_name}")
     round_params = ctx.params.rounds[round_name]
     pairs = target_pairs(ctx.params)
-    predictions_dir, labels_dir = round_dir(round_name) / "predictions", round_dir(round_name) / "labels"
     labels = write_round_labels(
-        predictions_dir, pairs, labels_dir,
+        round_dir(round_name) / "predictions", pairs, round_dir(round_name) / "labels",
         method=round_params.filter, threshold=round_params.threshold, round_name=round_name,
         model_checksum=file_checksum(round_params.predict_model), params_hash=params_hash(round_params),
         sgbm=ctx.params.sgbm,
@@ -37,8 +34,6 @@ def main() -> None:
             "n_pairs": len(group),
         }
     write_json(METRICS / "rounds" / round_name / "labels.json", summary)
-    write_json(METRICS / "rounds" / round_name / "label_sources.json",
-               round_label_sources(predictions_dir, labels_dir, pairs, ctx.params.sgbm, round_name))
 
 
 if __name__ == "__main__":

@@ -28,7 +28,10 @@ ALL_STAGES = {
     "validate", "prepare", "source_manifests", "target_manifests",
     "pretrain", "area_net", "predict@r1", "filter@r1", "adapt@r1",
     "predict@r2", "filter@r2", "adapt@r2", "iterate", "mono_train", "evaluate",
+    "label_sources@r1", "label_sources@r2",
 }
+# what a change of round 2's filter re-runs (validate checks every edit; its output is unchanged)
+ROUND_TWO_ON = {"validate", "filter@r2", "label_sources@r2", "adapt@r2", "iterate", "mono_train", "evaluate"}
 
 
 def _env() -> dict[str, str]:
@@ -186,7 +189,7 @@ def test_threshold_change_reruns_round_two_onward(project: Path, first_repro: su
     assert "rounds.r2.threshold" in diff and "0.35" in diff
     result = run(["dvc", "repro"], project)
     # validate checks every edit; its output is unchanged, so only the stages reading the key re-run
-    assert ran_stages(result.stdout) == {"validate", "filter@r2", "adapt@r2", "iterate", "mono_train", "evaluate"}
+    assert ran_stages(result.stdout) == ROUND_TWO_ON
     run(["git", "checkout", "--", "params.yaml", "dvc.lock"], project)
     run(["dvc", "checkout", "-q"], project, check=False)
 
@@ -213,7 +216,7 @@ def test_pixel_uncertainty_change_reruns_area_net_onward(
 def test_experiments_are_listed(project: Path, first_repro: subprocess.CompletedProcess[str]) -> None:
     result = run(["dvc", "exp", "run", "-S", "rounds.r2.threshold=0.3", "--name", "r2-t030"], project)
     # the experiment restores every earlier output (the live/ curves included), so only round 2 on re-runs
-    assert ran_stages(result.stdout) == {"validate", "filter@r2", "adapt@r2", "iterate", "mono_train", "evaluate"}
+    assert ran_stages(result.stdout) == ROUND_TWO_ON
     shown = run(["dvc", "exp", "show", "--no-pager", "--json"], project).stdout
     assert "r2-t030" in shown
     table = run(["dvc", "exp", "show", "--no-pager", "--md"], project).stdout

@@ -18,7 +18,7 @@ STAGES = stages_of(ROOT / "dvc.yaml")
 def test_every_stage_of_dvc_yaml_is_checked() -> None:
     assert {stage.name for stage in STAGES} == {
         "validate", "prepare", "source_manifests", "target_manifests",
-        "pretrain", "area_net", "predict", "filter", "adapt", "iterate", "mono_train",
+        "pretrain", "area_net", "predict", "filter", "label_sources", "adapt", "iterate", "mono_train",
         "evaluate",
     }
 

@@ -462,7 +462,7 @@ def _round_rows(
 
 def _read_label_sources(rounds: Sequence[RoundInputs]) -> dict[str, Any]:
     """round → its ``label_sources.json``, for the rounds that have one."""
-    return {entry.name: _read_json_object(Path(entry.label_sources_path), "filter stage's label-source comparison")
+    return {entry.name: _read_json_object(Path(entry.label_sources_path), "label-source comparison of label_sources@rK")
             for entry in rounds if entry.label_sources_path is not None and Path(entry.label_sources_path).is_file()}
 
 

@@ -30,8 +30,8 @@ SOURCE_LABELS = {
 
 @dataclass
 class RoundInputs:
-    """One adaptation round: its name, its ``labels.parquet``, its prediction store and the filter
-    stage's comparison of label sources (``label_sources.json``, :mod:`ucfnet.pseudo_labels.label_sources`)."""
+    """One adaptation round: its name, its ``labels.parquet``, its prediction store and its comparison
+    of label sources (``label_sources.json`` of ``label_sources@rK``, :mod:`ucfnet.evaluation.label_sources`)."""
 
     name: str
     labels_path: Path

@@ -181,7 +181,7 @@ LABEL_SOURCES = {"sgbm": "SGBM (LRC)", "u_area": "U_area", "u_pixel": "U_pixel",
 
 def label_sources_table(sources: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> Table:
     """Each label source of each round and target: its own cut, and at SGBM's and the round filter's
-    densities (``sources``: round → target → :func:`ucfnet.pseudo_labels.label_sources.compare_sources`)."""
+    densities (``sources``: round → target → :func:`ucfnet.evaluation.label_sources.compare_sources`)."""
     def pct(value: Any) -> Any:
         return None if value is None else 100.0 * value
 

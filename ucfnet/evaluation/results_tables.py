@@ -45,7 +45,7 @@ SOURCES = {
 }
 #: the card's metrics of the shipped weights: one ``ucfnet evaluate --json`` file a dataset
 WEIGHTS_METRICS = "weights/metrics"
-#: each round's label sources (the filter stage's ``label_sources.json``), by round folder
+#: each round's label sources (the ``label_sources@rK`` stages' ``label_sources.json``), by round folder
 LABEL_SOURCES = "metrics/rounds/*/label_sources.json"
 
 _BLOCK = re.compile(r"(<!-- generated:(?P<name>[a-z0-9-]+) by `ucfnet results`: do not edit -->\n)"
@@ -252,7 +252,7 @@ def comparison_table(sources: Sources) -> str:
 
 
 def label_sources_table(sources: Sources) -> str:
-    """Each round's label sources at equal density (the filter stage's ``label_sources.json``)."""
+    """Each round's label sources at equal density (the ``label_sources@rK`` stages' ``label_sources.json``)."""
     if not sources.label_sources:
         return "No `metrics/rounds/*/label_sources.json` committed."
 
