@@ -175,6 +175,7 @@ stages:
       - ucfnet/data/generated.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
+      - ucfnet/data/rescale.py
       - ucfnet/data/sampling.py
       - ucfnet/data/specs.py
       - ucfnet/data/synthetic.py
@@ -232,6 +233,7 @@ stages:
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
+      - ucfnet/data/rescale.py
       - ucfnet/data/sampling.py
       - ucfnet/data/specs.py
       - ucfnet/data/torch_datasets.py
@@ -285,6 +287,8 @@ stages:
         - ucfnet/data/formats.py
         - ucfnet/data/manifest.py
         - ucfnet/data/pairs.py
+        - ucfnet/data/rectification.py
+        - ucfnet/data/rescale.py
         - ucfnet/data/specs.py
         - ucfnet/errors.py
         - ucfnet/inference
@@ -333,6 +337,8 @@ stages:
         - ucfnet/data/formats.py
         - ucfnet/data/manifest.py
         - ucfnet/data/pairs.py
+        - ucfnet/data/rectification.py
+        - ucfnet/data/rescale.py
         - ucfnet/data/specs.py
         - ucfnet/errors.py
         - ucfnet/inference/__init__.py
@@ -352,6 +358,7 @@ stages:
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/label_sources.py
         - ucfnet/pseudo_labels/store.py
+        - ucfnet/pseudo_labels/target_checks.py
         - ucfnet/runtime/__init__.py
         - ucfnet/runtime/allocator.py
         - ucfnet/runtime/datasets.py
@@ -397,6 +404,7 @@ stages:
         - ucfnet/data/formats.py
         - ucfnet/data/manifest.py
         - ucfnet/data/pairs.py
+        - ucfnet/data/rescale.py
         - ucfnet/data/sampling.py
         - ucfnet/data/specs.py
         - ucfnet/data/torch_datasets.py
@@ -465,6 +473,7 @@ stages:
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
+      - ucfnet/data/rescale.py
       - ucfnet/data/specs.py
       - ucfnet/errors.py
       - ucfnet/inference/__init__.py
@@ -515,6 +524,7 @@ stages:
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
+      - ucfnet/data/rescale.py
       - ucfnet/data/sampling.py
       - ucfnet/data/specs.py
       - ucfnet/data/torch_datasets.py
@@ -569,6 +579,7 @@ stages:
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
+      - ucfnet/data/rescale.py
       - ucfnet/data/specs.py
       - ucfnet/errors.py
       - ucfnet/evaluation/__init__.py

@@ -1,5 +1,6 @@
 """DVC stage `filter@rK`: keep the pixels round K's filter trusts; write KITTI PNG labels and Parquet metadata,
-and every label source's quality beside the filter's (``label_sources.json``)."""
+and every label source's quality beside the filter's (``label_sources.json``). Unrectified pairs get no label
+unless their spec says ``unrectified=keep``."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ from ucfnet.io.checksums import file_checksum
 from ucfnet.io.jsonio import write_json
 from ucfnet.pseudo_labels.label_sources import round_label_sources
 from ucfnet.pseudo_labels.store import write_round_labels
-from ucfnet.runtime.datasets import target_pairs
+from ucfnet.pseudo_labels.target_checks import training_pairs
+from ucfnet.runtime.datasets import target_pairs_by_spec
 from ucfnet.runtime.paths import METRICS, round_dir
 from ucfnet.runtime.stage import parse_round, run_stage, start_stage
 
@@ -17,7 +19,7 @@ def main() -> None:
     round_name = parse_round(__doc__)
     ctx = start_stage(f"filter@{round_name}")
     round_params = ctx.params.rounds[round_name]
-    pairs = target_pairs(ctx.params)
+    pairs = training_pairs(target_pairs_by_spec(ctx.params))
     predictions_dir, labels_dir = round_dir(round_name) / "predictions", round_dir(round_name) / "labels"
     labels = write_round_labels(
         predictions_dir, pairs, labels_dir,

@@ -1,4 +1,5 @@
-"""DVC stage `predict@rK`: dense disparity, σ and U_area for every target pair with round K's predict_model."""
+"""DVC stage `predict@rK`: dense disparity, σ and U_area for every target pair with round K's predict_model,
+after checking that every target's disparity range fits the model's max_disp at its scale."""
 
 from __future__ import annotations
 
@@ -6,7 +7,8 @@ from ucfnet.inference.predictor import predict_pairs
 from ucfnet.io.checkpoints import load_checkpoint
 from ucfnet.io.jsonio import write_json
 from ucfnet.pseudo_labels.ledger import prediction_metrics
-from ucfnet.runtime.datasets import target_pairs
+from ucfnet.pseudo_labels.target_checks import check_disparity_ranges
+from ucfnet.runtime.datasets import target_pairs, target_pairs_by_spec
 from ucfnet.runtime.paths import METRICS, round_dir
 from ucfnet.runtime.precision import set_precision
 from ucfnet.runtime.stage import parse_round, run_stage, start_stage
@@ -19,6 +21,7 @@ def main() -> None:
     set_precision(ctx.params.inference.precision)
     pairs = target_pairs(ctx.params)
     checkpoint = load_checkpoint(round_params.predict_model, ctx.device)
+    check_disparity_ranges(target_pairs_by_spec(ctx.params), float(checkpoint.stereo.config["max_disp"]))
     out_dir = round_dir(round_name) / "predictions"
     predict_pairs(checkpoint, pairs, out_dir, ctx.device, reuse_from=out_dir)  # only new pairs, same model
     # Round metrics follow evaluate's protocol: every valid ground-truth pixel unless told otherwise.

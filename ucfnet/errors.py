@@ -27,3 +27,7 @@ class InvalidInputError(UCFNetError, ValueError):
 
 class StageBusyError(UCFNetError, RuntimeError):
     """Another process is already running the same pipeline stage (its lock names the holder)."""
+
+
+class DisparityRangeError(DatasetError):
+    """A target's disparities exceed what the network sees (``model.max_disp``) at its scale."""

@@ -23,6 +23,8 @@ class StereoPair:
     ``pair_id`` is a content hash of the two image files, so it survives renames and moves and
     names the same pair in every stage's outputs. ``disparity`` is the left-view ground truth
     (``None`` when the dataset has none), ``calib`` a Middlebury ``calib.txt`` when known.
+    ``scale`` is the factor the network sees the images resized by (its spec's ``?scale=``; not
+    stored in manifests: the spec in params says it).
     """
 
     pair_id: str
@@ -35,6 +37,7 @@ class StereoPair:
     calib: Path | None
     height: int
     width: int
+    scale: float = 1.0
 
     @property
     def has_gt(self) -> bool:

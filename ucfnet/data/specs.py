@@ -16,6 +16,16 @@ Layouts:
 
 A relative DIR is taken relative to the current working directory (the repository root when a
 DVC stage runs).
+
+Options follow the spec after ``?``, ``&``-separated (``pairs:DIR?scale=0.5``,
+``middlebury-motorcycle?scale=0.5&unrectified=keep``); they say how the pipeline treats the pairs,
+not which pairs there are, so a spec's manifest and name ignore them:
+
+* ``scale=S`` (0 < S ≤ 1, default 1) — the network sees the dataset's images resized by S:
+  disparities are predicted at that size and written back at the input resolution (divided by S),
+  so a camera whose disparities exceed ``model.max_disp`` fits (``docs/own-camera.md``).
+* ``unrectified=keep`` (default ``reject``) — train on pairs the rectification check flags
+  (:mod:`ucfnet.data.rectification`) instead of leaving them out.
 """
 
 from __future__ import annotations
@@ -23,7 +33,7 @@ from __future__ import annotations
 import logging
 import os
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from tqdm import tqdm
@@ -56,6 +66,48 @@ LAYOUTS = {
 
 KNOWN_KINDS = (*LAYOUTS, *BUILTIN_DATASETS)
 
+#: ``unrectified=`` values: leave flagged pairs out of training, or keep them
+UNRECTIFIED_CHOICES = ("reject", "keep")
+
+
+@dataclass(frozen=True)
+class SpecOptions:
+    """What follows ``?`` in a spec: the scale the network sees it at, and whether to train on
+    pairs the rectification check flags."""
+
+    scale: float = 1.0
+    keep_unrectified: bool = False
+
+
+def split_options(spec: str) -> tuple[str, SpecOptions]:
+    """``KIND:DIR?key=value&…`` → (``KIND:DIR``, :class:`SpecOptions`); a bad option is one
+    :class:`DatasetError` naming it."""
+    base, _, text = spec.strip().partition("?")
+    values: dict[str, str] = {}
+    for item in filter(None, text.split("&")):
+        key, sep, value = item.partition("=")
+        if not sep or key not in ("scale", "unrectified") or key in values:
+            raise DatasetError(f"dataset spec {spec!r}: option {item!r} is unknown or repeated (expected"
+                               " scale=S with 0 < S <= 1, or unrectified=reject|keep)")
+        values[key] = value
+    try:
+        scale = float(values.get("scale", "1"))
+    except ValueError:
+        scale = float("nan")
+    if not 0 < scale <= 1:
+        raise DatasetError(f"dataset spec {spec!r}: scale={values['scale']} (expected a number with 0 < S <= 1;"
+                           " the network sees the images resized by S)")
+    unrectified = values.get("unrectified", "reject")
+    if unrectified not in UNRECTIFIED_CHOICES:
+        raise DatasetError(f"dataset spec {spec!r}: unrectified={unrectified} (expected reject or keep)")
+    return base.strip(), SpecOptions(scale=scale, keep_unrectified=unrectified == "keep")
+
+
+def with_options(pairs: list[StereoPair], spec: str) -> list[StereoPair]:
+    """``pairs`` carrying the scale ``spec``'s options give (unchanged when it is 1)."""
+    scale = split_options(spec)[1].scale
+    return pairs if scale == 1.0 else [replace(pair, scale=scale) for pair in pairs]
+
 
 @dataclass
 class ScanResult:
@@ -66,8 +118,8 @@ class ScanResult:
 
 
 def parse_spec(spec: str) -> tuple[str, Path | None]:
-    """Split ``kind:DIR`` (or a built-in name) into (kind, folder or None)."""
-    spec = spec.strip()
+    """Split ``kind:DIR`` (or a built-in name, either with options) into (kind, folder or None)."""
+    spec = split_options(spec)[0]
     if spec in BUILTIN_DATASETS:
         return spec, None
     kind, sep, folder = spec.partition(":")
@@ -124,8 +176,14 @@ def scan_dataset(spec: str, data_root: Path, validate_gt: bool = True) -> ScanRe
     """Scan the folder a spec names; ``validate_gt`` also reads every ground truth once.
 
     Raises :class:`DatasetError` for an unknown kind, a missing or empty folder or a wrong layout,
-    and :class:`InputFileError` naming the file for a bad file in a labelled layout.
+    and :class:`InputFileError` naming the file for a bad file in a labelled layout. The pairs carry
+    the spec's scale (:func:`with_options`).
     """
+    result = _scan(spec, data_root, validate_gt)
+    return ScanResult(with_options(result.pairs, spec), result.rejected)
+
+
+def _scan(spec: str, data_root: Path, validate_gt: bool) -> ScanResult:
     kind, folder = parse_spec(spec)
     if folder is None:
         # Built-ins are always scanned from their folders, never from a manifest: a persisted
@@ -312,7 +370,8 @@ def _scan_unlabelled(folder: Path) -> ScanResult:
 
 
 def spec_name(spec: str) -> str:
-    """A file-name-safe name for a spec (built-ins keep their name; ``kind:DIR`` → ``kind-DIRNAME``)."""
+    """A file-name-safe name for a spec (built-ins keep their name; ``kind:DIR`` → ``kind-DIRNAME``;
+    options are not part of it)."""
     kind, folder = parse_spec(spec)
     if folder is None:
         return kind

@@ -16,6 +16,7 @@ from torch.utils.data import Dataset
 from ucfnet.data.augment import AugmentConfig, augment_pair, random_crop
 from ucfnet.data.formats import read_disparity, read_image, read_kitti_disparity
 from ucfnet.data.pairs import StereoPair
+from ucfnet.data.rescale import resize_image, sparse_disparity_at_scale
 from ucfnet.data.sampling import item_weights, proportional_items
 from ucfnet.errors import DatasetError, InputFileError
 
@@ -52,7 +53,10 @@ class StereoTrainDataset(Dataset):
     the new epoch when they are (re)started, i.e. with ``persistent_workers=False``.
     ``sampling`` (:mod:`ucfnet.data.sampling`) other than ``pair`` keeps ``len(pairs)`` items an epoch
     but gives each pair a share of them by pixel count, overall (``pixels``) or within its dataset
-    (``dataset``); each item crops afresh.
+    (``dataset``); each item crops afresh. A pair with a ``scale`` other than 1 (its spec's
+    ``?scale=``) is resized by it before cropping, its disparity (labels or ground truth, at the
+    input resolution) nearest-pixel resized and multiplied by it: the network trains at the scale
+    it predicts at.
     """
 
     def __init__(
@@ -105,6 +109,9 @@ class StereoTrainDataset(Dataset):
         rng = np.random.default_rng([self.seed, self.epoch, index])
         left, right = _load_pair(pair)
         disparity = self._disparity(pair, left)
+        if pair.scale != 1.0:
+            left, right = resize_image(left, pair.scale), resize_image(right, pair.scale)
+            disparity = sparse_disparity_at_scale(disparity, pair.scale)
         left, right, disparity = random_crop(rng, self.crop_hw, left, right, disparity)
         if self.augment:
             left, right = augment_pair(rng, left, right, self.augmentation)

@@ -17,14 +17,16 @@ from ucfnet.pseudo_labels.classical import LRCResult, flip_columns, lrc_discrepa
 
 def network_lrc(
     checkpoint: Checkpoint, left: np.ndarray, right: np.ndarray, device: torch.device | str = "cpu",
-    left_disparity: np.ndarray | None = None,
+    left_disparity: np.ndarray | None = None, scale: float = 1.0,
 ) -> LRCResult:
     """Image-level LRC of the checkpoint's stereo network: two forward passes, or one when the
-    caller already has the left view's ``left_disparity`` from this checkpoint."""
+    caller already has the left view's ``left_disparity`` from this checkpoint; both at ``scale``
+    (the pair's dataset scale), the maps at the input resolution."""
     if left_disparity is None:
-        left_disparity = predict_pair(checkpoint, left, right, device, with_area=False).disparity
+        left_disparity = predict_pair(checkpoint, left, right, device, with_area=False, scale=scale).disparity
     # Mirroring turns the right image into a "left" view whose matches lie to its right-hand side.
-    mirrored = predict_pair(checkpoint, flip_columns(right), flip_columns(left), device, with_area=False)
+    mirrored = predict_pair(checkpoint, flip_columns(right), flip_columns(left), device, with_area=False,
+                            scale=scale)
     right_disparity = flip_columns(mirrored.disparity)
     return LRCResult(left_disparity, right_disparity, lrc_discrepancy(left_disparity, right_disparity))
 

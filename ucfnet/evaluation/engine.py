@@ -335,7 +335,8 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
                 if prediction.area is not None:
                     pool.add("u_area", prediction.area[valid])
                 if settings.lrc:
-                    lrc = network_lrc(checkpoint, left, right, device, left_disparity=prediction.disparity)
+                    lrc = network_lrc(checkpoint, left, right, device, left_disparity=prediction.disparity,
+                                      scale=pair.scale)
                     pool.add("lrc", lrc.discrepancy[valid])
                 if teacher is not None:
                     sgbm = teacher.result(pair, left, right)

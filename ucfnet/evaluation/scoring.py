@@ -187,7 +187,9 @@ def evaluate_pairs(
     ``exclude_beyond_max_disp`` ground truth at or beyond the network's ``max_disp`` is left out
     (errors on a subset, not comparable to published figures). ``on_prediction`` lets the caller
     reuse each prediction (curves, figures); ``with_area=False`` skips the area net where the
-    caller does not use U_area (the errors do not depend on it).
+    caller does not use U_area (the errors do not depend on it). Each pair is predicted at its
+    dataset's scale (``SPEC?scale=S``) and scored against the ground truth at the resolution it
+    was given.
     """
     max_disp = _max_disp(checkpoint) if exclude_beyond_max_disp else None
     total = ErrorCounts()
@@ -203,12 +205,14 @@ def evaluate_pairs(
                 f"{left.shape[1]}x{left.shape[0]} (expected the same size)"
             )
         mask = non_occluded_mask(pair) if non_occluded else None
-        prediction = predict_pair(checkpoint, left, right, device, with_area=with_area)
-        counts = error_counts(prediction.disparity, gt, max_disp, mask)
+        prediction = predict_pair(checkpoint, left, right, device, with_area=with_area, scale=pair.scale)
+        # The network's range at the pair's scale, in the ground truth's pixels.
+        pair_max_disp = None if max_disp is None else max_disp / pair.scale
+        counts = error_counts(prediction.disparity, gt, pair_max_disp, mask)
         total = total.add(counts)
         rows.append({"pair_id": pair.pair_id, "left": str(pair.left), **counts.as_metrics()})
         if on_prediction is not None:
-            valid = valid_ground_truth(gt, max_disp)
+            valid = valid_ground_truth(gt, pair_max_disp)
             if mask is not None:
                 valid &= mask
             on_prediction(pair, left, right, prediction, gt, valid)

@@ -14,7 +14,7 @@ import numpy as np
 
 from ucfnet.data.pairs import StereoPair
 from ucfnet.metrics import ErrorCounts, error_counts
-from ucfnet.pseudo_labels.classical import LRCResult, check_sgbm_fits, sgbm_disparity
+from ucfnet.pseudo_labels.classical import LRCResult, check_sgbm_fits, sgbm_at_scale
 
 #: the pseudo-model name SGBM's own metrics are stored under
 SGBM_MODEL = "sgbm"
@@ -36,7 +36,8 @@ class TeacherReference:
         """SGBM with its left-right check on ``pair`` (computed once, then reused)."""
         if pair.pair_id not in self._results:
             check_sgbm_fits(pair, self.num_disparities, self.block_size)
-            self._results[pair.pair_id] = sgbm_disparity(left, right, self.num_disparities, self.block_size)
+            self._results[pair.pair_id] = sgbm_at_scale(left, right, self.num_disparities, self.block_size,
+                                                        pair.scale)
         return self._results[pair.pair_id]
 
     def score(self, target: str, model: str, pair: StereoPair, left: np.ndarray, right: np.ndarray,

@@ -12,7 +12,10 @@ Contract:
   record last, so a killed run leaves every pair folder either complete or without a record.
 * Resumable: a pair whose folder already holds a complete set (its ``infer.json`` present, every
   file it lists present, made by the same checkpoint file (SHA-256) at the same precision, with
-  the area map exactly when this checkpoint has an area net) is skipped; any other is (re)written.
+  the area map exactly when this checkpoint has an area net, at the same ``?scale=``) is skipped;
+  any other is (re)written.
+* ``SPEC?scale=S`` (:mod:`ucfnet.data.specs`): the network sees every pair resized by S; the maps
+  are still written at each pair's input resolution, disparity and σ divided by S.
 * ``DIR/infer.json`` records the run: the checkpoint and its SHA-256, the dataset, the precision,
   pairs written and skipped, seconds and pairs/s, and every pair's folder and images. It is
   written last, atomically.
@@ -95,8 +98,8 @@ def _folders(pairs: Sequence[StereoPair], spec: str) -> list[str]:
     return names
 
 
-def is_complete(folder: Path, model_sha256: str, with_area: bool) -> bool:
-    """Whether ``folder`` holds a whole infer set made by this checkpoint at this precision."""
+def is_complete(folder: Path, model_sha256: str, with_area: bool, scale: float = 1.0) -> bool:
+    """Whether ``folder`` holds a whole infer set made by this checkpoint at this precision and scale."""
     try:
         record = json.loads((folder / INFER_RECORD).read_text())
     except (OSError, ValueError):
@@ -105,7 +108,7 @@ def is_complete(folder: Path, model_sha256: str, with_area: bool) -> bool:
         return False
     files = record.get("files")
     if record.get("model_sha256") != model_sha256 or record.get("precision") != precision() \
-            or not isinstance(files, list) or (AREA_MAP in files) != with_area:
+            or record.get("scale", 1.0) != scale or not isinstance(files, list) or (AREA_MAP in files) != with_area:
         return False
     return all(isinstance(name, str) and (folder / name).is_file() for name in files)
 
@@ -137,13 +140,14 @@ def infer_folder(
     progress = tqdm(list(zip(pairs, folders)), desc="infer", unit="pair", disable=None)
     for pair, name in progress:
         folder = out_dir / name
-        if is_complete(folder, model_sha256, with_area):
+        if is_complete(folder, model_sha256, with_area, pair.scale):
             run.skipped.append(pair.pair_id)
             status = "skipped"
         else:
             pair_start = time.perf_counter()
             infer_to_directory(checkpoint_path, pair.left, pair.right, folder, device, checkpoint=checkpoint,
-                               model_sha256=model_sha256, record={"pair_id": pair.pair_id, "dataset": spec})
+                               model_sha256=model_sha256, record={"pair_id": pair.pair_id, "dataset": spec},
+                               scale=pair.scale)
             inferring += time.perf_counter() - pair_start
             run.written.append(pair.pair_id)
             status = "written"

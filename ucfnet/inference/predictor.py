@@ -30,6 +30,7 @@ from tqdm import tqdm
 from ucfnet.colorize import colorize_disparity, write_png
 from ucfnet.data.formats import read_image, write_pfm
 from ucfnet.data.pairs import StereoPair
+from ucfnet.data.rescale import disparity_to_input, resize_image, resize_map
 from ucfnet.errors import CheckpointError, InputFileError
 from ucfnet.inference.store import (
     PREDICTION_SCHEMA,
@@ -91,17 +92,24 @@ def predict_pair(
     *,
     names: tuple[str, str] = ("left image", "right image"),
     with_area: bool = True,
+    scale: float = 1.0,
 ) -> Prediction:
     """Predict disparity, σ and (when the checkpoint has an area net) the area-level uncertainty.
 
     ``left``/``right`` are float32 H×W×3 RGB in [0, 1]; ``names`` label them in error messages.
     The arithmetic is the process's prediction precision (:mod:`ucfnet.runtime.precision`).
     ``with_area=False`` skips the area net (``area`` is None) where a caller does not use it.
+    ``scale`` (the pair's dataset scale): the network sees the images resized by it; every map is
+    returned at the input resolution, disparity and σ divided by it (:mod:`ucfnet.data.rescale`).
     """
     if checkpoint.stereo is None:
         raise CheckpointError(f"checkpoint {checkpoint.path}: it holds no stereo network to predict with")
     left, right = np.asarray(left, dtype=np.float32), np.asarray(right, dtype=np.float32)
     _check_images(left, right, *names)
+    if scale != 1.0:
+        seen = predict_pair(checkpoint, resize_image(left, scale), resize_image(right, scale), device,
+                            names=names, with_area=with_area)
+        return _at_input_resolution(seen, left.shape[:2], scale)
     device = _as_device(device)
     stereo, area_net = checkpoint.stereo, checkpoint.area if with_area else None
     networks = [net for net in (stereo, area_net) if net is not None]
@@ -133,6 +141,16 @@ def predict_pair(
                       sigmas={name: host(tensor) for name, tensor in output.get("uncertainties", {}).items()})
 
 
+def _at_input_resolution(prediction: Prediction, size: tuple[int, int], scale: float) -> Prediction:
+    """A prediction made at ``scale`` as maps of the input's ``size``, disparities divided by ``scale``."""
+    return Prediction(
+        disparity=disparity_to_input(prediction.disparity, size, scale),
+        sigma=disparity_to_input(prediction.sigma, size, scale),
+        area=None if prediction.area is None else np.clip(resize_map(prediction.area, size), 0.0, 1.0),
+        sigmas={name: disparity_to_input(sigma, size, scale) for name, sigma in prediction.sigmas.items()},
+    )
+
+
 def predict_pairs(
     checkpoint: Checkpoint,
     pairs: Sequence[StereoPair],
@@ -140,7 +158,8 @@ def predict_pairs(
     device: torch.device | str = "cpu",
     reuse_from: PathLike | None = None,
 ) -> pd.DataFrame:
-    """Predict every pair and write the prediction store ``out_dir`` (replaced as a whole).
+    """Predict every pair (each at its ``scale``, stored at its input resolution) and write the
+    prediction store ``out_dir`` (replaced as a whole).
 
     With ``reuse_from`` (an earlier store, often ``out_dir`` itself), a pair that store already
     holds from the same model file (SHA-256) at the same precision is taken from it, not predicted.
@@ -166,7 +185,8 @@ def predict_pairs(
                 continue
             left, right = read_image(pair.left), read_image(pair.right)
             start = time.perf_counter()
-            prediction = predict_pair(checkpoint, left, right, device, names=(str(pair.left), str(pair.right)))
+            prediction = predict_pair(checkpoint, left, right, device, names=(str(pair.left), str(pair.right)),
+                                      scale=pair.scale)
             seconds = time.perf_counter() - start
             save_prediction(tmp / f"{stem}.npz", prediction)
             rows.append({
@@ -199,6 +219,7 @@ def infer_to_directory(
     checkpoint: Checkpoint | None = None,
     model_sha256: str | None = None,
     record: dict[str, object] | None = None,
+    scale: float = 1.0,
 ) -> dict[str, Path]:
     """`ucfnet infer`: write disparity.pfm, uncertainty_pixel.pfm, uncertainty_area.pfm (with an
     area net), disparity.png and the record infer.json into ``out_dir`` at input resolution;
@@ -206,7 +227,9 @@ def infer_to_directory(
 
     ``checkpoint`` and ``model_sha256``: the network already loaded from ``checkpoint_path`` and
     that file's SHA-256, so a run over many pairs loads and hashes it once
-    (:mod:`ucfnet.inference.folder`); ``record``: extra fields for infer.json.
+    (:mod:`ucfnet.inference.folder`); ``record``: extra fields for infer.json. ``scale``: the
+    network sees the pair resized by it; the maps are still written at the input resolution
+    (disparity and σ divided by it), and infer.json records it when it is not 1.
 
     The whole set is written into a staging folder inside ``out_dir`` first, so a write that fails
     (a full disk, say) is one :class:`InputFileError` and leaves the previous set as it was. Only
@@ -219,10 +242,12 @@ def infer_to_directory(
     left, right = read_image(left_path), read_image(right_path)
     if checkpoint is None:
         checkpoint = load_checkpoint(checkpoint_path, device)
-    prediction = predict_pair(checkpoint, left, right, device, names=(str(left_path), str(right_path)))
+    prediction = predict_pair(checkpoint, left, right, device, names=(str(left_path), str(right_path)),
+                              scale=scale)
     record = {**(record or {}), "left": str(left_path), "right": str(right_path),
               "checkpoint": str(checkpoint_path),
-              "model_sha256": model_sha256 or file_checksum(checkpoint_path), "precision": precision()}
+              "model_sha256": model_sha256 or file_checksum(checkpoint_path), "precision": precision(),
+              **({"scale": scale} if scale != 1.0 else {})}
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         with _folder_lock(out_dir):

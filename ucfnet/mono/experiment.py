@@ -85,7 +85,8 @@ def write_supervision_sets(
         for name in paths:
             (tmp / name).mkdir()
         for pair in tqdm(pairs, desc="mono supervision", unit="pair", disable=None):
-            prediction = predict_pair(checkpoint, read_image(pair.left), read_image(pair.right), device)
+            prediction = predict_pair(checkpoint, read_image(pair.left), read_image(pair.right), device,
+                                      scale=pair.scale)
             stem = f"{file_stem(pair.pair_id)}.png"
             label = label_from_prediction(prediction, method, threshold, sgbm_for(pair, method, sgbm))
             dense = np.clip(prediction.disparity, 0, None)

@@ -16,6 +16,7 @@ import numpy as np
 
 from ucfnet.data.formats import read_image
 from ucfnet.data.pairs import StereoPair
+from ucfnet.data.rescale import resize_image, scaled_size, sparse_disparity_to_input
 from ucfnet.errors import ConfigError
 
 #: keep pixels whose two disparities agree within this many pixels
@@ -132,16 +133,31 @@ def sgbm_disparity(
     return LRCResult(disparity, right_disparity, lrc_discrepancy(disparity, right_disparity))
 
 
+def sgbm_at_scale(
+    left: np.ndarray, right: np.ndarray, num_disparities: int, block_size: int, scale: float = 1.0,
+) -> LRCResult:
+    """:func:`sgbm_disparity` on the pair resized by ``scale`` (the scale its dataset is seen at, so
+    ``num_disparities`` counts the network's pixels), returned at the input resolution: nearest-pixel
+    resized (holes stay holes), disparities and discrepancy divided by ``scale``."""
+    if scale == 1.0:
+        return sgbm_disparity(left, right, num_disparities, block_size)
+    seen = sgbm_disparity(resize_image(left, scale), resize_image(right, scale), num_disparities, block_size)
+    size = left.shape[:2]
+    return LRCResult(*(sparse_disparity_to_input(values, size, scale) for values in seen))
+
+
 def check_sgbm_fits(pair: StereoPair, num_disparities: int, block_size: int) -> None:
     """OpenCV refuses (with an opaque message) images not wider than its disparity range: say so first."""
-    if pair.width - num_disparities <= block_size // 2:
+    width = scaled_size(pair.height, pair.width, pair.scale)[1]
+    if width - num_disparities <= block_size // 2:
         raise ConfigError(
-            f"sgbm.num_disparities={num_disparities} is too large for {pair.left} ({pair.width} px wide);"
-            " SGBM needs width − num_disparities > block_size/2"
+            f"sgbm.num_disparities={num_disparities} is too large for {pair.left} ({width} px wide"
+            f"{'' if pair.scale == 1.0 else f' at scale {pair.scale:g}'}); SGBM needs width − num_disparities"
+            " > block_size/2"
         )
 
 
 def pair_sgbm(pair: StereoPair, num_disparities: int, block_size: int) -> LRCResult:
-    """SGBM with its left-right check on one pair's images (read from disk)."""
+    """SGBM with its left-right check on one pair's images (read from disk), at the pair's scale."""
     check_sgbm_fits(pair, num_disparities, block_size)
-    return sgbm_disparity(read_image(pair.left), read_image(pair.right), num_disparities, block_size)
+    return sgbm_at_scale(read_image(pair.left), read_image(pair.right), num_disparities, block_size, pair.scale)

@@ -7,25 +7,30 @@ from pathlib import Path
 from ucfnet.config import Params
 from ucfnet.data.manifest import read_manifest
 from ucfnet.data.pairs import StereoPair
-from ucfnet.data.specs import manifest_path, spec_name
+from ucfnet.data.specs import manifest_path, spec_name, with_options
 from ucfnet.errors import DatasetError
 from ucfnet.runtime.paths import DATA_ROOT
 
 
 def dataset_pairs(spec: str, group: str = "targets", data_root: Path = DATA_ROOT) -> list[StereoPair]:
     """The pairs of a dataset spec, read through the manifest its group's stage wrote
-    (``source_manifests`` or ``target_manifests``)."""
+    (``source_manifests`` or ``target_manifests``), carrying the spec's scale."""
     path = manifest_path(spec_name(spec), data_root, group)
     if not path.is_file():
         stage = "source_manifests" if group == "source" else "target_manifests"
         raise DatasetError(f"dataset {spec!r} has no manifest at {path}; run `dvc repro {stage}` first")
-    return read_manifest(path)
+    return with_options(read_manifest(path), spec)
+
+
+def target_pairs_by_spec(params: Params, data_root: Path = DATA_ROOT) -> dict[str, list[StereoPair]]:
+    """The pairs of every adaptation target spec (``targets`` in params), in their order."""
+    return {spec: dataset_pairs(spec, "targets", data_root) for spec in params.targets}
 
 
 def target_pairs(params: Params, data_root: Path = DATA_ROOT) -> list[StereoPair]:
     """Every adaptation target pair (``targets`` in params), each pair once."""
     pairs: dict[str, StereoPair] = {}
-    for spec in params.targets:
-        for pair in dataset_pairs(spec, "targets", data_root):
+    for spec_pairs in target_pairs_by_spec(params, data_root).values():
+        for pair in spec_pairs:
             pairs.setdefault(pair.pair_id, pair)
     return list(pairs.values())
