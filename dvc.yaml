@@ -579,6 +579,7 @@ stages:
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
+      - ucfnet/data/rectification.py
       - ucfnet/data/rescale.py
       - ucfnet/data/specs.py
       - ucfnet/errors.py
@@ -600,6 +601,7 @@ stages:
       - ucfnet/pseudo_labels/classical.py
       - ucfnet/pseudo_labels/filters.py
       - ucfnet/pseudo_labels/store.py
+      - ucfnet/pseudo_labels/target_checks.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py

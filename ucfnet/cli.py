@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import os
 import sys
@@ -52,9 +53,21 @@ def _infer(args: argparse.Namespace) -> None:
     if args.dataset is not None:
         _infer_dataset(args)
         return
+    from ucfnet.data.pairs import TARGET_DOMAIN, make_pair
     from ucfnet.inference.predictor import infer_to_directory
+    from ucfnet.io.checkpoints import load_checkpoint
+    from ucfnet.pseudo_labels.target_checks import check_disparity_range
+    from ucfnet.runtime.devices import resolve_device
 
-    written = infer_to_directory(args.checkpoint, args.left, args.right, args.out, device=args.device)
+    device = resolve_device(args.device)
+    checkpoint = load_checkpoint(args.checkpoint, device)
+    if not args.no_range_check:
+        pair = make_pair(args.left, args.right, dataset="pair", domain=TARGET_DOMAIN, split="unlabelled")
+        check_disparity_range(f"{args.left} {args.right}", [dataclasses.replace(pair, scale=args.scale)],
+                              float(checkpoint.stereo.config["max_disp"]),
+                              remedy=lambda fit: f"--scale {fit:g}")
+    written = infer_to_directory(args.checkpoint, args.left, args.right, args.out, device=device,
+                                 checkpoint=checkpoint, scale=args.scale)
     for name, path in written.items():
         print(f"{name:>18}: {path}")
 
@@ -62,7 +75,8 @@ def _infer(args: argparse.Namespace) -> None:
 def _infer_dataset(args: argparse.Namespace) -> None:
     from ucfnet.inference.folder import infer_folder
 
-    run = infer_folder(args.checkpoint, args.dataset, args.out, args.data_root, device=args.device)
+    run = infer_folder(args.checkpoint, args.dataset, args.out, args.data_root, device=args.device,
+                       check_range=not args.no_range_check)
     print(f"{args.dataset}: {len(run.written)} pairs written, {len(run.skipped)} skipped (already complete)"
           f" in {run.seconds:.1f} s ({run.pairs_per_second:.2f} pairs/s); record {run.record_path}")
 
@@ -75,6 +89,8 @@ def _check_infer_inputs(parser: argparse.ArgumentParser, args: argparse.Namespac
     if args.dataset is None and len(given) < 2:
         parser.error("RIGHT is missing: one pair needs LEFT and RIGHT" if given else
                      "give LEFT RIGHT (one pair) or --dataset SPEC (every pair of a dataset)")
+    if args.dataset is not None and args.scale != 1.0:
+        parser.error("--scale is for one pair (LEFT RIGHT); a dataset takes its scale in the spec: SPEC?scale=S")
 
 
 def _evaluate(args: argparse.Namespace) -> None:
@@ -85,7 +101,7 @@ def _evaluate(args: argparse.Namespace) -> None:
         _output_file(args.json, "--json")
     result = evaluate_checkpoint(
         args.checkpoint, args.dataset, args.data_root, device=args.device, non_occluded=args.non_occluded,
-        exclude_beyond_max_disp=args.exclude_beyond_max_disp,
+        exclude_beyond_max_disp=args.exclude_beyond_max_disp, check_range=not args.no_range_check,
     )
     if result.counts.n_pixels == 0:
         raise DatasetError(f"{args.dataset}: no valid ground-truth pixel to score ({result.protocol}) in"
@@ -190,6 +206,19 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _scale(text: str) -> float:
+    value = float(text)
+    if not 0 < value <= 1:
+        raise argparse.ArgumentTypeError(f"{text}: expected a scale with 0 < S <= 1")
+    return value
+
+
+def _range_check_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--no-range-check", action="store_true",
+                        help="predict even when the pairs' disparities (SGBM's estimate) exceed the network's"
+                             " max_disp at their scale (default: refuse, naming the scale that fits)")
+
+
 def _runtime_arguments(parser: argparse.ArgumentParser) -> None:
     from ucfnet.io.pixel_limit import DEFAULT_MAX_PIXELS
     from ucfnet.runtime.precision import PRECISIONS
@@ -214,10 +243,15 @@ def build_parser() -> argparse.ArgumentParser:
     infer.add_argument("right", type=Path, nargs="?", default=None, help="right image (one pair)")
     infer.add_argument("--dataset", default=None,
                        help="instead of one pair, every pair of a dataset spec (pairs:DIR, middlebury:DIR, eth3d:DIR,"
-                            " kitti2015:DIR, …, a built-in name), one sub-folder a pair; resumable")
+                            " kitti2015:DIR, …, a built-in name; SPEC?scale=S to predict at scale S), one"
+                            " sub-folder a pair; resumable")
+    infer.add_argument("--scale", type=_scale, default=1.0,
+                       help="one pair: the network sees it resized by S (0 < S <= 1); the maps are written at the"
+                            " input resolution, disparity and σ divided by S (default: 1)")
     infer.add_argument("--data-root", type=Path, default=Path("data"), help="where built-in datasets live")
     infer.add_argument("--out", required=True, type=Path, help="output folder")
     infer.add_argument("--device", default="auto", help="auto, cpu or cuda:N (default: auto)")
+    _range_check_argument(infer)
     _runtime_arguments(infer)
     infer.set_defaults(run=_infer, check_inputs=functools.partial(_check_infer_inputs, infer))
 
@@ -226,7 +260,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument(
         "--dataset", required=True,
         help="dataset spec: middlebury:DIR, eth3d:DIR, kitti2015:DIR, kitti2012:DIR, sceneflow:DIR, "
-        "synthetic-target, middlebury-motorcycle, …",
+        "synthetic-target, middlebury-motorcycle, …; SPEC?scale=S predicts it at scale S (ground truth is scored at"
+        " its own resolution)",
     )
     evaluate.add_argument("--json", type=Path, default=None, help="also write the metrics as JSON here")
     evaluate.add_argument("--data-root", type=Path, default=Path("data"), help="where built-in datasets live")
@@ -235,6 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
                           help="leave out ground truth at or beyond the network's max_disp (default: score every"
                                " valid pixel, as the benchmarks do)")
     evaluate.add_argument("--device", default="auto", help="auto, cpu or cuda:N (default: auto)")
+    _range_check_argument(evaluate)
     _runtime_arguments(evaluate)
     evaluate.set_defaults(run=_evaluate)
 

@@ -27,6 +27,7 @@ from ucfnet.io.atomic import atomic_write_text
 from ucfnet.io.checkpoints import Checkpoint, load_checkpoint
 from ucfnet.io.jsonio import json_safe
 from ucfnet.metrics import ErrorCounts, error_counts, valid_ground_truth
+from ucfnet.pseudo_labels.target_checks import check_disparity_range
 from ucfnet.runtime.devices import resolve_device
 
 METRIC_KEYS = ("epe", "d1_all", "bad1", "bad2", "bad3")
@@ -227,14 +228,19 @@ def evaluate_checkpoint(
     device: str | torch.device = "auto",
     non_occluded: bool = False,
     exclude_beyond_max_disp: bool = False,
+    check_range: bool = False,
 ) -> EvaluationResult:
-    """Evaluate one checkpoint on one labelled dataset spec (``middlebury:DIR``, ``kitti2015:DIR``…).
+    """Evaluate one checkpoint on one labelled dataset spec (``middlebury:DIR``, ``kitti2015:DIR``…,
+    ``?scale=S`` to predict it at scale S).
 
     Returns pooled EPE, D1_all, bad-1/2/3 (percent) and per-pair rows; a dataset without ground
-    truth raises :class:`DatasetError`.
+    truth raises :class:`DatasetError`. ``check_range`` first refuses a dataset whose disparities
+    exceed the network's ``max_disp`` at its scale (:mod:`ucfnet.pseudo_labels.target_checks`).
     """
     torch_device = resolve_device(device) if isinstance(device, str) else device
     pairs = pairs_with_ground_truth(spec, data_root)
     checkpoint = load_checkpoint(checkpoint_path, torch_device)
+    if check_range:
+        check_disparity_range(spec, pairs, float(checkpoint.stereo.config["max_disp"]))
     return evaluate_pairs(checkpoint, pairs, torch_device, spec, non_occluded,
                           exclude_beyond_max_disp=exclude_beyond_max_disp)

@@ -19,8 +19,10 @@ Contract:
 * ``DIR/infer.json`` records the run: the checkpoint and its SHA-256, the dataset, the precision,
   pairs written and skipped, seconds and pairs/s, and every pair's folder and images. It is
   written last, atomically.
-* Wrong input (an unknown spec, an empty dataset, pair ids that collide once made safe) is one
-  :class:`ucfnet.errors.UCFNetError` naming it, raised before any pair is predicted.
+* Wrong input (an unknown spec, an empty dataset, pair ids that collide once made safe, a dataset
+  whose disparities exceed the network's ``max_disp`` at its scale:
+  :mod:`ucfnet.pseudo_labels.target_checks`) is one :class:`ucfnet.errors.UCFNetError` naming it,
+  raised before any pair is predicted.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ from ucfnet.inference.store import PathLike
 from ucfnet.io.checkpoints import Checkpoint, load_checkpoint
 from ucfnet.io.checksums import file_checksum
 from ucfnet.io.jsonio import write_json
+from ucfnet.pseudo_labels.target_checks import check_disparity_range
 from ucfnet.runtime.devices import resolve_device
 from ucfnet.runtime.precision import precision
 
@@ -121,9 +124,11 @@ def infer_folder(
     device: torch.device | str = "auto",
     *,
     checkpoint: Checkpoint | None = None,
+    check_range: bool = True,
 ) -> FolderRun:
     """Write the infer set of every pair of ``spec`` into ``out_dir/<pair folder>/`` (see the module
-    docstring), skipping complete ones; returns what was done. ``checkpoint``: already loaded."""
+    docstring), skipping complete ones; returns what was done. ``checkpoint``: already loaded;
+    ``check_range=False`` predicts even a dataset whose disparities exceed the network's range."""
     started = time.perf_counter()
     checkpoint_path, out_dir = Path(checkpoint_path), Path(out_dir)
     pairs = dataset_pairs_for_inference(spec, Path(data_root))
@@ -131,6 +136,8 @@ def infer_folder(
     device = resolve_device(device) if isinstance(device, str) else device
     if checkpoint is None:
         checkpoint = load_checkpoint(checkpoint_path, device)
+    if check_range:
+        check_disparity_range(spec, pairs, float(checkpoint.stereo.config["max_disp"]))
     model_sha256 = file_checksum(checkpoint_path)
     with_area = checkpoint.area is not None
     run = FolderRun(out_dir=out_dir)

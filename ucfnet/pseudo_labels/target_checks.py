@@ -5,9 +5,10 @@
   on up to :data:`RANGE_PAIRS` of its pairs, downscaled to :data:`RANGE_WIDTH` pixels wide (a
   third of that width searched, so about a third of the image width at the input resolution): the
   :data:`RANGE_PERCENTILE` th percentile of each pair's valid disparities, in input pixels, and the
-  median of those over the pairs (one pair's stray matches do not decide it). When that range times the dataset's scale
-  (``SPEC?scale=S``) exceeds the network's ``max_disp``, labels would saturate at ``max_disp``:
-  one :class:`DisparityRangeError` names the dataset, its range and the scale that would fit. A
+  median of those over the pairs (one pair's stray matches do not decide it). When that range
+  times the dataset's scale (``SPEC?scale=S``) exceeds the network's ``max_disp``, labels would
+  saturate at ``max_disp``: one :class:`DisparityRangeError` names the dataset, its range and the
+  scale that would fit (``ucfnet infer`` and ``ucfnet evaluate`` make the same check). A
   Middlebury/ETH3D ``calib.txt`` ``ndisp`` beyond the range at the dataset's scale, and an
   estimate close to the limit, are logged as warnings with the scale they suggest; neither changes
   anything.
@@ -21,7 +22,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,16 +102,22 @@ def _calib_ndisp(pairs: Sequence[StereoPair]) -> int | None:
     return max(values) if values else None
 
 
-def check_disparity_range(spec: str, pairs: Sequence[StereoPair], max_disp: float) -> RangeEstimate | None:
-    """Estimate ``spec``'s range; raise :class:`DisparityRangeError` when it exceeds ``max_disp`` at
-    the spec's scale; log what ``calib.txt`` and a close estimate suggest."""
-    base, options = split_options(spec)
-    scale = options.scale
+def check_disparity_range(
+    spec: str, pairs: Sequence[StereoPair], max_disp: float, remedy: Callable[[float], str] | None = None,
+) -> RangeEstimate | None:
+    """Estimate the range of ``spec``'s ``pairs``; raise :class:`DisparityRangeError` when it exceeds
+    ``max_disp`` at their scale; log what ``calib.txt`` and a close estimate suggest. ``remedy``
+    words the fix for a fitting scale (default: the spec with ``?scale=``)."""
+    base = split_options(spec)[0]
+    scale = pairs[0].scale if pairs else split_options(spec)[1].scale
+    if remedy is None:
+        def remedy(fit: float) -> str:
+            return f"{base}?scale={fit:g} (in params.yaml's targets and evaluate.targets, or on the command line)"
     ndisp = _calib_ndisp(pairs)
     if ndisp is not None and ndisp * scale > max_disp:
         log.warning("dataset %r: its calib.txt gives ndisp = %d px, %.0f px at scale %g, beyond model.max_disp ="
-                    " %g; ?scale=%g would fit it (%s?scale=%g)", spec, ndisp, ndisp * scale, scale, max_disp,
-                    suggested_scale(ndisp, max_disp), base, suggested_scale(ndisp, max_disp))
+                    " %g; %s would fit it", spec, ndisp, ndisp * scale, scale, max_disp,
+                    remedy(suggested_scale(ndisp, max_disp)))
     estimate = estimate_disparity_range(pairs)
     if estimate is None:
         log.warning("dataset %r: SGBM found no consistent match; its disparity range is not checked", spec)
@@ -123,14 +130,14 @@ def check_disparity_range(spec: str, pairs: Sequence[StereoPair], max_disp: floa
             f"dataset {spec!r}: disparities reach {at_least}about {estimate.disparity_px:.0f} px (the"
             f" {RANGE_PERCENTILE:g}th percentile of SGBM's left-right-consistent matches on {estimate.pairs}"
             f" pair(s){'' if ndisp is None else f'; calib.txt ndisp = {ndisp}'}), {seen:.0f} px at scale {scale:g},"
-            f" beyond the network's model.max_disp = {max_disp:g}: its labels would saturate. Give the"
-            f" dataset a scale that fits, e.g. {base}?scale={fit:g} (scale {fit:g} sees about"
-            f" {estimate.disparity_px * fit:.0f} px), in params.yaml's targets and evaluate.targets"
+            f" beyond the network's model.max_disp = {max_disp:g}: its predictions and labels would saturate."
+            f" Give it a scale that fits: {remedy(fit)}; scale {fit:g} sees about"
+            f" {estimate.disparity_px * fit:.0f} px"
         )
     level = logging.WARNING if seen > CLOSE_FRACTION * max_disp else logging.INFO
     log.log(level, "dataset %r: disparities reach %sabout %.0f px, %.0f px at scale %g of model.max_disp = %g%s",
             spec, at_least, estimate.disparity_px, seen, scale, max_disp,
-            f" (close: ?scale={suggested_scale(estimate.disparity_px, max_disp):g} leaves headroom)"
+            f" (close: {remedy(suggested_scale(estimate.disparity_px, max_disp))} leaves headroom)"
             if level == logging.WARNING else "")
     return estimate
 
