@@ -247,3 +247,39 @@ def test_two_specs_of_one_manifest_name_are_an_error_naming_both(tmp_path):
     with pytest.raises(DatasetError, match=r"'pairs:a/drive' and 'pairs:b/drive' would share the manifest name"):
         manifest_specs(params, "targets")
     assert manifest_specs(params, "source") == [params.pretrain.dataset]
+
+
+# ---------------------------------------------------------------------------------- options
+
+
+def test_spec_options_give_the_scale_and_the_unrectified_choice() -> None:
+    from ucfnet.data.specs import SpecOptions, spec_name, split_options
+
+    assert split_options("pairs:cam") == ("pairs:cam", SpecOptions())
+    assert split_options("pairs:cam?scale=0.5") == ("pairs:cam", SpecOptions(scale=0.5))
+    assert split_options("middlebury-motorcycle?scale=0.25&unrectified=keep") == (
+        "middlebury-motorcycle", SpecOptions(scale=0.25, keep_unrectified=True))
+    assert parse_spec("middlebury:data/mb?scale=0.5") == ("middlebury", Path("data/mb"))
+    # the options say how the pairs are seen, not which: the manifest's name ignores them
+    assert spec_name("pairs:data/cam?scale=0.5") == spec_name("pairs:data/cam") == "pairs-cam"
+
+
+@pytest.mark.parametrize("spec", ["pairs:cam?scale=0", "pairs:cam?scale=1.5", "pairs:cam?scale=half",
+                                  "pairs:cam?zoom=2", "pairs:cam?scale=0.5&scale=0.25",
+                                  "pairs:cam?unrectified=maybe", "pairs:cam?scale"])
+def test_a_bad_spec_option_is_one_clear_error_naming_it(spec: str) -> None:
+    from ucfnet.data.specs import split_options
+
+    with pytest.raises(DatasetError, match=re.escape(repr(spec))):
+        split_options(spec)
+
+
+def test_scanned_pairs_carry_the_spec_scale(tmp_path: Path) -> None:
+    scene = tmp_path / "mb" / "scene"
+    scene.mkdir(parents=True)
+    image = np.random.default_rng(0).integers(0, 255, (12, 20, 3), dtype=np.uint8)
+    cv2.imwrite(str(scene / "im0.png"), image)
+    cv2.imwrite(str(scene / "im1.png"), image[:, ::-1])
+    assert [p.scale for p in scan_dataset(f"middlebury:{tmp_path / 'mb'}", tmp_path).pairs] == [1.0]
+    pairs = scan_dataset(f"middlebury:{tmp_path / 'mb'}?scale=0.5", tmp_path).pairs
+    assert [p.scale for p in pairs] == [0.5] and (pairs[0].height, pairs[0].width) == (12, 20)

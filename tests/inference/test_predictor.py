@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import ClassVar
 
@@ -76,6 +77,35 @@ def test_predict_pair_returns_float32_maps_from_the_networks():
     without = predict_pair(checkpoint, left, _image(1), "cpu", with_area=False)
     assert without.area is None
     np.testing.assert_array_equal(without.disparity, prediction.disparity)
+
+
+class ShapeRecordingStereo(EncodedStereo):
+    """EncodedStereo that remembers the input size it was given."""
+
+    seen: ClassVar[list[tuple[int, int]]] = []
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor) -> dict[str, torch.Tensor]:
+        self.seen.append(tuple(left.shape[-2:]))
+        return super().forward(left, right)
+
+
+def test_at_a_scale_the_network_sees_resized_images_and_the_maps_come_back_at_input_resolution():
+    left = np.empty((40, 72, 3), dtype=np.float32)
+    left[...] = (0.25, 0.5, 0.75)  # disparity 16 px, sigma 1 px, area 0.75 wherever the network looks
+    stereo = ShapeRecordingStereo()
+    prediction = predict_pair(Checkpoint(stereo=stereo, area=EncodedArea()), left, left.copy(), "cpu", scale=0.5)
+    assert stereo.seen[-1] == (20, 36)
+    assert prediction.shape == prediction.sigma.shape == prediction.area.shape == (40, 72)
+    np.testing.assert_allclose(prediction.disparity, 32.0, rtol=1e-5)  # 16 px seen at 0.5 = 32 input px
+    np.testing.assert_allclose(prediction.sigma, 2.0, rtol=1e-5)
+    np.testing.assert_allclose(prediction.area, 0.75, rtol=1e-5)  # no unit: only resized
+
+
+def test_a_scaled_pair_is_stored_at_its_input_resolution(tmp_path: Path):
+    pair = dataclasses.replace(_pair_files(tmp_path, "p0", 0, (24, 40)), scale=0.25)
+    table = predict_pairs(Checkpoint(stereo=EncodedStereo()), [pair], tmp_path / "store", "cpu")
+    assert (table["height"][0], table["width"][0]) == (24, 40)
+    assert read_prediction(tmp_path / "store" / "p0.npz").disparity.shape == (24, 40)
 
 
 def test_predict_pair_restores_training_mode():
