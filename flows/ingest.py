@@ -54,14 +54,29 @@ def _as_task(step: Callable[..., Any]) -> Task:
     return task(step, name=step.__name__.strip("_").replace("_", "-"), cache_policy=NO_CACHE)
 
 
+def _row_offset(pair: ingest.IngestedPair) -> str:
+    if pair.row_offset_px is None:
+        return "not judged (too few matches)"
+    return f"{pair.row_offset_px:.2f}" + ("" if pair.rectified else " — unrectified: left out of training")
+
+
+def _unrectified(report: ingest.IngestReport) -> list[str]:
+    return [p.pair_id for p in report.accepted + report.recovered if not p.rectified]
+
+
 def _summary(report: ingest.IngestReport) -> str:
-    accepted = Table("accepted", ["pair_id", "inbox name", "size"],
-                     [[p.pair_id, p.name, f"{p.height}x{p.width}"] for p in report.accepted + report.recovered])
+    accepted = Table("accepted", ["pair_id", "inbox name", "size", "rows off (px)"],
+                     [[p.pair_id, p.name, f"{p.height}x{p.width}", _row_offset(p)]
+                      for p in report.accepted + report.recovered])
     rejected = Table("quarantined", ["inbox file", "reason"],
                      [[q.inbox_file, q.reason] for q in report.quarantined])
     parts = [f"**{len(report.accepted)}** pairs accepted, **{len(report.recovered)}** finished from an"
              f" interrupted run, **{len(report.quarantined)}** files quarantined,"
              f" **{len(report.waiting)}** left waiting in the inbox."]
+    if _unrectified(report):
+        parts.append(f"**{len(_unrectified(report))}** accepted pairs are not rectified (rows off by more than"
+                     f" {ingest.MAX_ROW_OFFSET_PX:g} px): training leaves them out unless the target's spec says"
+                     " `?unrectified=keep`.")
     if accepted.rows:
         parts.append("### Accepted\n\n" + markdown_table(accepted))
     if rejected.rows:
@@ -151,7 +166,8 @@ def ingest_flow(
                                      track=functools.partial(ingest.track_with_dvc, root=root) if track else None)
     except ingest.IngestBusyError as busy:
         logger.warning("%s; this run does nothing", busy)
-        return {"accepted": 0, "recovered": 0, "quarantined": 0, "waiting": 0, "pair_ids": [], "busy": True,
+        return {"accepted": 0, "recovered": 0, "quarantined": 0, "waiting": 0, "pair_ids": [], "unrectified": [],
+                "busy": True,
                 "resumed": [], "dvc": {"tracked": [], "pushed": False, "ok": True}}
     for item in report.quarantined:
         logger.warning("quarantined %s: %s", item.inbox_file, item.reason)
@@ -159,9 +175,13 @@ def ingest_flow(
         logger.info("left in the inbox for a later run: %s", ", ".join(report.waiting))
     create_markdown_artifact(_summary(report), key=SUMMARY_KEY, description=f"Ingest of {paths.inbox}")
     new = [p.pair_id for p in report.accepted + report.recovered]
+    for pair in report.accepted + report.recovered:
+        if not pair.rectified:
+            logger.warning("pair %s (%s): rows off by %.2f px; training leaves it out unless the target's spec"
+                           " says ?unrectified=keep", pair.pair_id, pair.name, pair.row_offset_px)
     summary = {"accepted": len(report.accepted), "recovered": len(report.recovered),
                "quarantined": len(report.quarantined), "waiting": len(report.waiting), "pair_ids": new,
-               "busy": False, "resumed": [],
+               "unrectified": _unrectified(report), "busy": False, "resumed": [],
                "dvc": track_ingested(root, target, push) if track else {"tracked": [], "pushed": False, "ok": True}}
     if new:
         emit_pairs_added(target, new, pipeline_started=run_pipeline)

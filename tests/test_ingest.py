@@ -294,3 +294,20 @@ def test_a_failed_dvc_add_is_an_error_with_dvcs_reason_and_keeps_the_inbox(tmp_p
     report = ingest_inbox(paths, min_age_seconds=0, track=track)
     assert len(report.recovered) == 2 and _inbox_files(paths) == []
     assert (paths.target / "left.dvc").is_file() and not paths.journal.exists()
+
+
+def test_the_report_gives_each_accepted_pair_its_row_offset(paths: IngestPaths) -> None:
+    from skimage import data as skdata
+
+    left, right, _ = skdata.stereo_motorcycle()
+    bent = np.roll(right, 4, axis=0)  # rows 4 px off: not rectified
+    for name, second in (("straight.png", right), ("bent.png", bent)):
+        for side, image in (("left", left), ("right", second)):
+            path = paths.inbox / side / name
+            path.parent.mkdir(parents=True, exist_ok=True)
+            assert cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+            _old(path)
+    report = ingest_inbox(paths, min_age_seconds=0)
+    by_name = {pair.name: pair for pair in report.accepted}
+    assert by_name["straight.png"].rectified and by_name["straight.png"].row_offset_px <= 0.5
+    assert not by_name["bent.png"].rectified and abs(by_name["bent.png"].row_offset_px - 4) < 1

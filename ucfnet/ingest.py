@@ -35,6 +35,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, TypeVar
 
+from ucfnet.data.formats import read_image
 from ucfnet.data.inbox import (
     INGESTED_SCHEMA,
     QUARANTINE_SCHEMA,
@@ -50,6 +51,7 @@ from ucfnet.data.inbox import (
     scan_inbox,
     validate_candidates,
 )
+from ucfnet.data.rectification import MAX_ROW_OFFSET_PX, row_alignment
 from ucfnet.data.specs import IMAGE_SUFFIXES
 from ucfnet.errors import DatasetError
 from ucfnet.io.atomic import atomic_write_text
@@ -91,7 +93,9 @@ Tracker = Callable[[IngestPaths], Any]
 
 @dataclass(frozen=True)
 class IngestedPair:
-    """A pair now in the target folder and its manifest."""
+    """A pair now in the target folder and its manifest; ``row_offset_px`` is its rectification
+    check (:mod:`ucfnet.data.rectification`: median vertical offset of matched ORB features, None
+    when too few matched), reported so an unrectified camera is seen at once."""
 
     pair_id: str
     name: str
@@ -99,6 +103,12 @@ class IngestedPair:
     right: Path
     height: int
     width: int
+    row_offset_px: float | None = None
+
+    @property
+    def rectified(self) -> bool:
+        """Whether its rows line up within the check's limit (or could not be judged)."""
+        return self.row_offset_px is None or self.row_offset_px <= MAX_ROW_OFFSET_PX
 
 
 @dataclass(frozen=True)
@@ -237,11 +247,14 @@ def commit_pairs(
     for pair in accepted:
         shutil.rmtree(Path(pair.staged_left).parent, ignore_errors=True)
     paths.journal.unlink()
-    return [
-        IngestedPair(pair_id=p.pair_id, name=printable(p.name), left=_destination(paths, p, "left"),
-                     right=_destination(paths, p, "right"), height=p.height, width=p.width)
-        for p in placed
-    ]
+    return [_ingested(paths, pair) for pair in placed]
+
+
+def _ingested(paths: IngestPaths, pair: StagedPair) -> IngestedPair:
+    left, right = _destination(paths, pair, "left"), _destination(paths, pair, "right")
+    alignment = row_alignment(read_image(left), read_image(right))
+    return IngestedPair(pair_id=pair.pair_id, name=printable(pair.name), left=left, right=right,
+                        height=pair.height, width=pair.width, row_offset_px=alignment.offset_px)
 
 
 def recover(paths: IngestPaths, track: Tracker | None = None) -> list[IngestedPair]:
