@@ -8,10 +8,10 @@
   median of those over the pairs (one pair's stray matches do not decide it). When that range
   times the dataset's scale (``SPEC?scale=S``) exceeds the network's ``max_disp``, labels would
   saturate at ``max_disp``: one :class:`DisparityRangeError` names the dataset, its range and the
-  scale that would fit (``ucfnet infer`` and ``ucfnet evaluate`` make the same check). A
-  Middlebury/ETH3D ``calib.txt`` ``ndisp`` beyond the range at the dataset's scale, and an
-  estimate close to the limit, are logged as warnings with the scale they suggest; neither changes
-  anything.
+  scale that would fit it, and a Middlebury/ETH3D ``calib.txt`` ``ndisp`` too where one is given
+  (``ucfnet infer`` and ``ucfnet evaluate`` make the same check). An ``ndisp`` beyond the range at
+  the dataset's scale, and an estimate close to the limit, are logged as warnings with the scale
+  they suggest; neither changes anything.
 * **Rectification** (:func:`training_pairs`, the filter stage). Each pair's median vertical offset
   of matched ORB features (:mod:`ucfnet.data.rectification`); a pair above about one pixel is
   logged and left out of the round's labels, so adapt never trains on it, unless its spec says
@@ -125,14 +125,15 @@ def check_disparity_range(
     seen = estimate.disparity_px * scale
     at_least = "at least " if estimate.at_search_limit else ""
     if seen > max_disp:
-        fit = suggested_scale(estimate.disparity_px, max_disp)
+        # calib.txt's ndisp is the dataset authors' own bound: the suggestion fits it too.
+        reach = max(estimate.disparity_px, float(ndisp or 0))
+        fit = suggested_scale(reach, max_disp)
         raise DisparityRangeError(
             f"dataset {spec!r}: disparities reach {at_least}about {estimate.disparity_px:.0f} px (the"
             f" {RANGE_PERCENTILE:g}th percentile of SGBM's left-right-consistent matches on {estimate.pairs}"
             f" pair(s){'' if ndisp is None else f'; calib.txt ndisp = {ndisp}'}), {seen:.0f} px at scale {scale:g},"
             f" beyond the network's model.max_disp = {max_disp:g}: its predictions and labels would saturate."
-            f" Give it a scale that fits: {remedy(fit)}; scale {fit:g} sees about"
-            f" {estimate.disparity_px * fit:.0f} px"
+            f" Give it a scale that fits: {remedy(fit)}; scale {fit:g} sees about {reach * fit:.0f} px"
         )
     level = logging.WARNING if seen > CLOSE_FRACTION * max_disp else logging.INFO
     log.log(level, "dataset %r: disparities reach %sabout %.0f px, %.0f px at scale %g of model.max_disp = %g%s",
