@@ -47,6 +47,15 @@ def test_train_sample_shapes_and_crop_consistency(tmp_path):
     assert sample["pair_id"] == dataset.pairs[0].pair_id
 
 
+def test_a_scaled_pair_trains_at_its_scale_with_labels_times_the_scale(tmp_path):
+    pair = replace(_pair(tmp_path, "a", size=(40, 60)), scale=0.5)  # GT x + 1 at 40x60
+    sample = StereoTrainDataset([pair], crop_hw=(20, 30), augment=False)[0]
+    assert sample["left"].shape == (3, 20, 30)  # the whole pair, seen at half size
+    # nearest-pixel resize keeps input pixel 2j (+/- 1) at column j; its label halves: (2j + 1 + 1) / 2
+    expected = torch.arange(30, dtype=torch.float32) + 1.0
+    torch.testing.assert_close(sample["disparity"][0], expected, atol=0.5, rtol=0)
+
+
 def test_train_samples_are_deterministic_per_seed_epoch_and_index(tmp_path):
     pairs = [_pair(tmp_path, "a"), _pair(tmp_path, "b")]
 
