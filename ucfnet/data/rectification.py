@@ -6,8 +6,8 @@ ORB features in both images (grayscale, downscaled so the longer side is at most
 kept by Lowe's ratio test (:data:`RATIO`), drops matches no stereo pair can make (the right
 feature more than :data:`MAX_NEGATIVE_DISPARITY_PX` to the right of the left one) and takes the
 median |Δy| of the rest, in input pixels. (Repetitive textures make cross-checked matches alone
-stray by pixels on exactly rectified synthetic pairs; the ratio test and the sign keep them at 0.) A pair whose median is
-above :data:`MAX_ROW_OFFSET_PX` is *unrectified*; the pipeline leaves such pairs out of training
+stray by pixels on exactly rectified synthetic pairs; the ratio test and the sign keep them at 0.)
+A pair whose median is above :data:`MAX_ROW_OFFSET_PX` is *unrectified*; the pipeline leaves such pairs out of training
 unless their spec says ``unrectified=keep`` (:mod:`ucfnet.pseudo_labels.target_checks`). A pair
 with fewer than :data:`MIN_MATCHES` matches (a textureless scene) cannot be judged and passes.
 """
@@ -21,6 +21,7 @@ import numpy as np
 
 from ucfnet.data.formats import read_image
 from ucfnet.data.pairs import StereoPair
+from ucfnet.data.rescale import resize_image
 
 #: a median row offset above this many input pixels marks a pair unrectified
 MAX_ROW_OFFSET_PX = 1.0
@@ -51,10 +52,7 @@ class RowAlignment:
 
 def _gray8(image: np.ndarray, factor: float) -> np.ndarray:
     gray = cv2.cvtColor(np.round(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8), cv2.COLOR_RGB2GRAY)
-    if factor == 1.0:
-        return gray
-    size = (max(1, round(gray.shape[1] * factor)), max(1, round(gray.shape[0] * factor)))
-    return cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
+    return resize_image(gray, factor)
 
 
 def row_alignment(left: np.ndarray, right: np.ndarray) -> RowAlignment:
