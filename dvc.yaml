@@ -25,6 +25,7 @@ stages:
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
+      - ucfnet/spec_options.py
     params:
       - params.yaml:              # every key: any edit re-runs the check
     outs:
@@ -65,6 +66,7 @@ stages:
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
+      - ucfnet/spec_options.py
     params:
       - prepare
     outs:
@@ -106,6 +108,7 @@ stages:
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
+      - ucfnet/spec_options.py
       - data/synthetic
     params:
       - pretrain.dataset
@@ -148,6 +151,7 @@ stages:
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
+      - ucfnet/spec_options.py
       - data/synthetic
       - data/middlebury-motorcycle
       - data/ingested            # pairs the Prefect ingest flow accepted (add pairs:data/ingested to targets)
@@ -188,6 +192,7 @@ stages:
       - ucfnet/losses/stereo.py
       - ucfnet/models
       - ucfnet/runtime
+      - ucfnet/spec_options.py
       - ucfnet/training/__init__.py
       - ucfnet/training/area.py
       - ucfnet/training/distributed.py
@@ -244,6 +249,7 @@ stages:
       - ucfnet/losses/stereo.py
       - ucfnet/models
       - ucfnet/runtime
+      - ucfnet/spec_options.py
       - ucfnet/training/__init__.py
       - ucfnet/training/area.py
       - ucfnet/training/distributed.py
@@ -305,6 +311,7 @@ stages:
         - ucfnet/runtime/precision.py
         - ucfnet/runtime/seeding.py
         - ucfnet/runtime/stage.py
+        - ucfnet/spec_options.py
         - data/manifests/targets
         - data/synthetic
         - data/middlebury-motorcycle
@@ -368,6 +375,7 @@ stages:
         - ucfnet/runtime/precision.py
         - ucfnet/runtime/seeding.py
         - ucfnet/runtime/stage.py
+        - ucfnet/spec_options.py
         - data/manifests/targets
         - data/synthetic               # the images: the sgbm filters match them
         - data/middlebury-motorcycle
@@ -422,6 +430,7 @@ stages:
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/store.py
         - ucfnet/runtime
+        - ucfnet/spec_options.py
         - ucfnet/training/__init__.py
         - ucfnet/training/area.py
         - ucfnet/training/distributed.py
@@ -497,6 +506,7 @@ stages:
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
+      - ucfnet/spec_options.py
       - runs/rounds
       - metrics/rounds
       - data/manifests/targets    # the target pairs the ledger lists
@@ -547,6 +557,7 @@ stages:
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
+      - ucfnet/spec_options.py
       - ucfnet/training
       - data/manifests/targets
       - data/synthetic
@@ -610,6 +621,7 @@ stages:
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
+      - ucfnet/spec_options.py
       - data/manifests/targets
       - data/synthetic
       - data/middlebury-motorcycle

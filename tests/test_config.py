@@ -174,3 +174,13 @@ def test_the_sigma_read_outs_params_accept_are_the_networks() -> None:
     # config.py types them without importing torch; the network's tuple is the list of record
     annotation = ModelParams.model_fields["pixel_uncertainty"].annotation
     assert typing.get_args(annotation) == PIXEL_UNCERTAINTIES
+
+
+@pytest.mark.parametrize(("key", "spec"), [("targets", ["synthetic-target", "pairs:cam?scale=2"]),
+                                           ("evaluate.targets", ["synthetic-target?zoom=0.5"]),
+                                           ("mono.dataset", "synthetic-target?unrectified=maybe")])
+def test_a_bad_spec_option_fails_validation_naming_the_key(default_params: dict, key: str, spec: object) -> None:
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        parse_params(_mutated(default_params, key, spec))
+    camera = "pairs:data/ingested?scale=0.25&unrectified=keep"
+    assert parse_params(_mutated(default_params, "targets", ["synthetic-target", camera])).targets[1] == camera

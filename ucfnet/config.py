@@ -17,14 +17,28 @@ from typing import Annotated, Any, Literal, get_args
 import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from ucfnet.errors import ConfigError
+from ucfnet.errors import ConfigError, DatasetError
 from ucfnet.io.pixel_limit import DEFAULT_MAX_PIXELS
+from ucfnet.spec_options import split_options
 
 PositiveInt = Annotated[int, Field(gt=0)]
 NonNegativeInt = Annotated[int, Field(ge=0)]
 PositiveFloat = Annotated[float, Field(gt=0)]
 Fraction = Annotated[float, Field(gt=0, lt=1)]
 CropSize = tuple[PositiveInt, PositiveInt]
+
+
+def _spec_options_valid(spec: str) -> str:
+    """A dataset spec whose ``?`` options (scale, unrectified) parse; the spec itself, unchanged."""
+    try:
+        split_options(spec)
+    except DatasetError as error:
+        raise ValueError(str(error)) from None
+    return spec
+
+
+#: a dataset spec (``pairs:DIR?scale=0.5``); its options are checked here, its folder by the stages
+DatasetSpec = Annotated[str, AfterValidator(_spec_options_valid)]
 
 
 def _increasing(value: tuple[float, ...]) -> tuple[float, ...]:
@@ -109,7 +123,7 @@ class AreaModelParams(Section):
 
 
 class PretrainParams(Section):
-    dataset: str = "synthetic-source"
+    dataset: DatasetSpec = "synthetic-source"
     #: fixed = the pairs of `dataset`; generated = a fresh scene of prepare.source's domain for every
     #: sample, rendered at the crop size (an epoch is as long as `dataset`)
     scenes: Literal["fixed", "generated"] = "fixed"
@@ -149,7 +163,7 @@ class PretrainParams(Section):
 
 
 class AreaNetParams(Section):
-    dataset: str = "synthetic-source"
+    dataset: DatasetSpec = "synthetic-source"
     crop: CropSize = (256, 512)
     batch_size: PositiveInt = 16  # global (all processes together under torchrun)
     epochs: PositiveInt = 15
@@ -200,7 +214,7 @@ class IterateParams(Section):
 
 
 class MonoParams(Section):
-    dataset: str = "synthetic-target"  # trained on its pseudo-labels; needs calib.txt (focal, baseline)
+    dataset: DatasetSpec = "synthetic-target"  # trained on its pseudo-labels; needs calib.txt (focal, baseline)
     test_pairs: NonNegativeInt = 10  # the dataset's last pairs, held out for the evaluation (need ground truth)
     width: PositiveFloat = 1.0
     max_depth: PositiveFloat = 80.0
@@ -246,7 +260,7 @@ class SgbmParams(Section):
 
 
 class EvaluateParams(Section):
-    targets: list[str] = Field(default_factory=lambda: ["synthetic-target", "middlebury-motorcycle"])
+    targets: list[DatasetSpec] = Field(default_factory=lambda: ["synthetic-target", "middlebury-motorcycle"])
     sparsification_step: Fraction = 0.05
     # Benchmarks count every valid ground-truth pixel; true restricts scoring to d < model.max_disp.
     exclude_beyond_max_disp: bool = False
@@ -266,7 +280,7 @@ class Params(Section):
     area_model: AreaModelParams = Field(default_factory=AreaModelParams)
     pretrain: PretrainParams = Field(default_factory=PretrainParams)
     area_net: AreaNetParams = Field(default_factory=AreaNetParams)
-    targets: list[str] = Field(default_factory=lambda: ["synthetic-target", "middlebury-motorcycle"])
+    targets: list[DatasetSpec] = Field(default_factory=lambda: ["synthetic-target", "middlebury-motorcycle"])
     rounds: dict[str, RoundParams]
     iterate: IterateParams = Field(default_factory=IterateParams)
     mono: MonoParams = Field(default_factory=MonoParams)

@@ -253,7 +253,8 @@ def test_two_specs_of_one_manifest_name_are_an_error_naming_both(tmp_path):
 
 
 def test_spec_options_give_the_scale_and_the_unrectified_choice() -> None:
-    from ucfnet.data.specs import SpecOptions, spec_name, split_options
+    from ucfnet.spec_options import SpecOptions, split_options
+    from ucfnet.data.specs import spec_name
 
     assert split_options("pairs:cam") == ("pairs:cam", SpecOptions())
     assert split_options("pairs:cam?scale=0.5") == ("pairs:cam", SpecOptions(scale=0.5))
@@ -268,7 +269,7 @@ def test_spec_options_give_the_scale_and_the_unrectified_choice() -> None:
                                   "pairs:cam?zoom=2", "pairs:cam?scale=0.5&scale=0.25",
                                   "pairs:cam?unrectified=maybe", "pairs:cam?scale"])
 def test_a_bad_spec_option_is_one_clear_error_naming_it(spec: str) -> None:
-    from ucfnet.data.specs import split_options
+    from ucfnet.spec_options import split_options
 
     with pytest.raises(DatasetError, match=re.escape(repr(spec))):
         split_options(spec)

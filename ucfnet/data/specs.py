@@ -26,6 +26,8 @@ not which pairs there are, so a spec's manifest and name ignore them:
   so a camera whose disparities exceed ``model.max_disp`` fits (``docs/own-camera.md``).
 * ``unrectified=keep`` (default ``reject``) — train on pairs the rectification check flags
   (:mod:`ucfnet.data.rectification`) instead of leaving them out.
+
+The options are parsed by :mod:`ucfnet.spec_options` (which params validation uses too).
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ from tqdm import tqdm
 from ucfnet.data.formats import read_disparity
 from ucfnet.data.manifest import RejectedFile, reject, write_rejected
 from ucfnet.data.pairs import SOURCE_DOMAIN, TARGET_DOMAIN, StereoPair, make_pair
+from ucfnet.spec_options import split_options
 from ucfnet.errors import DatasetError, InputFileError
 
 log = logging.getLogger(__name__)
@@ -65,43 +68,6 @@ LAYOUTS = {
 }
 
 KNOWN_KINDS = (*LAYOUTS, *BUILTIN_DATASETS)
-
-#: ``unrectified=`` values: leave flagged pairs out of training, or keep them
-UNRECTIFIED_CHOICES = ("reject", "keep")
-
-
-@dataclass(frozen=True)
-class SpecOptions:
-    """What follows ``?`` in a spec: the scale the network sees it at, and whether to train on
-    pairs the rectification check flags."""
-
-    scale: float = 1.0
-    keep_unrectified: bool = False
-
-
-def split_options(spec: str) -> tuple[str, SpecOptions]:
-    """``KIND:DIR?key=value&…`` → (``KIND:DIR``, :class:`SpecOptions`); a bad option is one
-    :class:`DatasetError` naming it."""
-    base, _, text = spec.strip().partition("?")
-    values: dict[str, str] = {}
-    for item in filter(None, text.split("&")):
-        key, sep, value = item.partition("=")
-        if not sep or key not in ("scale", "unrectified") or key in values:
-            raise DatasetError(f"dataset spec {spec!r}: option {item!r} is unknown or repeated (expected"
-                               " scale=S with 0 < S <= 1, or unrectified=reject|keep)")
-        values[key] = value
-    try:
-        scale = float(values.get("scale", "1"))
-    except ValueError:
-        scale = float("nan")
-    if not 0 < scale <= 1:
-        raise DatasetError(f"dataset spec {spec!r}: scale={values['scale']} (expected a number with 0 < S <= 1;"
-                           " the network sees the images resized by S)")
-    unrectified = values.get("unrectified", "reject")
-    if unrectified not in UNRECTIFIED_CHOICES:
-        raise DatasetError(f"dataset spec {spec!r}: unrectified={unrectified} (expected reject or keep)")
-    return base.strip(), SpecOptions(scale=scale, keep_unrectified=unrectified == "keep")
-
 
 def with_options(pairs: list[StereoPair], spec: str) -> list[StereoPair]:
     """``pairs`` carrying the scale ``spec``'s options give (unchanged when it is 1)."""
