@@ -13,7 +13,7 @@ import ucfnet.data.synthetic as synthetic
 from ucfnet.data.formats import read_calib, read_disparity, read_image, read_occlusion_mask
 from ucfnet.data.manifest import read_manifest
 from ucfnet.data.motorcycle import prepare_motorcycle
-from ucfnet.data.prepare import prepare_builtin_datasets, write_manifests
+from ucfnet.data.prepare import manifest_specs, prepare_builtin_datasets, write_manifests
 from ucfnet.config import Params, parse_params
 from ucfnet.data.specs import resolve_dataset
 from ucfnet.data.synthetic import SyntheticSpec, generate_synthetic_domain, render_scene, scene_rng
@@ -235,3 +235,10 @@ def test_another_stream_never_repeats_the_written_pairs():
     written = render_scene(scene_rng(4, "source", 0), "source", H, W, 1, 30)
     streamed = render_scene(scene_rng(4, "source", 0, stream=1), "source", H, W, 1, 30)
     assert not np.array_equal(written.left, streamed.left)
+
+
+def test_a_dataset_named_at_two_scales_has_one_manifest() -> None:
+    params = _tiny_params()
+    params = params.model_copy(update={"evaluate": params.evaluate.model_copy(
+        update={"targets": ["middlebury-motorcycle", "synthetic-target?scale=0.5"]})})
+    assert manifest_specs(params, "targets") == ["synthetic-target", "middlebury-motorcycle"]

@@ -23,6 +23,7 @@ from ucfnet.data.manifest import write_manifest
 from ucfnet.data.motorcycle import prepare_motorcycle
 from ucfnet.data.pairs import StereoPair
 from ucfnet.data.specs import builtin_dir, manifest_path, rejected_path, resolve_dataset, spec_name
+from ucfnet.spec_options import split_options
 from ucfnet.errors import DatasetError
 from ucfnet.data.synthetic import SyntheticSpec, generate_from_spec
 
@@ -50,12 +51,13 @@ def held_out_split(pairs: list[StereoPair], n_test: int) -> list[StereoPair]:
 
 def manifest_specs(params: Params, group: str) -> list[str]:
     """Every dataset spec of a manifest group (``source``: pretrain and area net; ``targets``: the
-    targets, evaluation and mono datasets), each once, in the order params names them."""
+    targets, evaluation and mono datasets), each once, in the order params names them, without
+    their ``?`` options: a manifest lists a dataset's files, whatever scale a stage sees them at."""
     if group == "source":
         specs = [params.pretrain.dataset, params.area_net.dataset]
     else:
         specs = [*params.targets, *params.evaluate.targets, params.mono.dataset]
-    specs = list(dict.fromkeys(specs))
+    specs = list(dict.fromkeys(split_options(spec)[0] for spec in specs))
     names: dict[str, str] = {}
     for spec in specs:
         name = spec_name(spec)
@@ -72,13 +74,13 @@ def write_manifests(params: Params, data_root: Path, group: str) -> dict[str, Pa
     """One manifest a dataset spec of the group; the mono dataset's last ``mono.test_pairs`` are
     held out (in the ``targets`` group, which holds the mono dataset).
 
-    Returns ``{spec: manifest path}``.
+    Returns ``{spec without options: manifest path}``.
     """
     written = {}
     for spec in manifest_specs(params, group):
         name = spec_name(spec)
         pairs = resolve_dataset(spec, data_root, rejected_table=rejected_path(name, data_root, group))
-        if group == "targets" and spec == params.mono.dataset and params.mono.test_pairs:
+        if group == "targets" and spec == split_options(params.mono.dataset)[0] and params.mono.test_pairs:
             # held out from monocular training, for its evaluation
             pairs = held_out_split(pairs, params.mono.test_pairs)
         written[spec] = write_manifest(pairs, manifest_path(name, data_root, group))
