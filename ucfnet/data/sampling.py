@@ -18,6 +18,7 @@ import numpy as np
 
 from ucfnet.config import SAMPLINGS
 from ucfnet.data.pairs import StereoPair
+from ucfnet.data.rescale import scaled_size
 from ucfnet.errors import DatasetError
 
 
@@ -46,7 +47,9 @@ def item_weights(sampling: str, pairs: Sequence[StereoPair]) -> np.ndarray | Non
         raise DatasetError(f"sampling {sampling!r}: expected one of {', '.join(SAMPLINGS)}")
     if sampling == "pair":
         return None
-    pixels = np.array([pair.height * pair.width for pair in pairs], dtype=np.float64)
+    # the pixels training sees: a pair at a scale (``?scale=``) is resized before it is cropped
+    pixels = np.array([np.prod(scaled_size(pair.height, pair.width, pair.scale)) for pair in pairs],
+                      dtype=np.float64)
     if sampling == "pixels":
         return pixels
     totals: dict[str, float] = {}
