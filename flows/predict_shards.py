@@ -79,7 +79,8 @@ def predict_shard(checkpoint: str, pairs: list[StereoPair], shard_dir: str, devi
 def _resolve_pairs(root: Path, dataset: str, data_root: Path) -> list[StereoPair]:
     kind, folder = parse_spec(dataset)
     if folder is not None and not folder.is_absolute():
-        dataset = f"{kind}:{root / folder}"
+        _, question, options = dataset.partition("?")  # ?scale= and the like stay with the spec
+        dataset = f"{kind}:{root / folder}{question}{options}"
     pairs = resolve_dataset(dataset, data_root)
     if not pairs:
         raise DatasetError(f"dataset {dataset!r} holds no pairs to predict")
