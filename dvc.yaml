@@ -25,6 +25,7 @@ stages:
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
+      - ucfnet/spec_options.py
     params:
       - params.yaml:              # every key: any edit re-runs the check
     outs:
@@ -65,6 +66,7 @@ stages:
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
+      - ucfnet/spec_options.py
     params:
       - prepare
     outs:
@@ -106,6 +108,7 @@ stages:
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
+      - ucfnet/spec_options.py
       - data/synthetic
     params:
       - pretrain.dataset
@@ -148,6 +151,7 @@ stages:
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
+      - ucfnet/spec_options.py
       - data/synthetic
       - data/middlebury-motorcycle
       - data/ingested            # pairs the Prefect ingest flow accepted (add pairs:data/ingested to targets)
@@ -175,6 +179,7 @@ stages:
       - ucfnet/data/generated.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
+      - ucfnet/data/rescale.py
       - ucfnet/data/sampling.py
       - ucfnet/data/specs.py
       - ucfnet/data/synthetic.py
@@ -187,6 +192,7 @@ stages:
       - ucfnet/losses/stereo.py
       - ucfnet/models
       - ucfnet/runtime
+      - ucfnet/spec_options.py
       - ucfnet/training/__init__.py
       - ucfnet/training/area.py
       - ucfnet/training/distributed.py
@@ -232,6 +238,7 @@ stages:
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
+      - ucfnet/data/rescale.py
       - ucfnet/data/sampling.py
       - ucfnet/data/specs.py
       - ucfnet/data/torch_datasets.py
@@ -242,6 +249,7 @@ stages:
       - ucfnet/losses/stereo.py
       - ucfnet/models
       - ucfnet/runtime
+      - ucfnet/spec_options.py
       - ucfnet/training/__init__.py
       - ucfnet/training/area.py
       - ucfnet/training/distributed.py
@@ -285,6 +293,8 @@ stages:
         - ucfnet/data/formats.py
         - ucfnet/data/manifest.py
         - ucfnet/data/pairs.py
+        - ucfnet/data/rectification.py
+        - ucfnet/data/rescale.py
         - ucfnet/data/specs.py
         - ucfnet/errors.py
         - ucfnet/inference
@@ -301,6 +311,7 @@ stages:
         - ucfnet/runtime/precision.py
         - ucfnet/runtime/seeding.py
         - ucfnet/runtime/stage.py
+        - ucfnet/spec_options.py
         - data/manifests/targets
         - data/synthetic
         - data/middlebury-motorcycle
@@ -333,6 +344,8 @@ stages:
         - ucfnet/data/formats.py
         - ucfnet/data/manifest.py
         - ucfnet/data/pairs.py
+        - ucfnet/data/rectification.py
+        - ucfnet/data/rescale.py
         - ucfnet/data/specs.py
         - ucfnet/errors.py
         - ucfnet/inference/__init__.py
@@ -351,6 +364,7 @@ stages:
         - ucfnet/pseudo_labels/classical.py
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/store.py
+        - ucfnet/pseudo_labels/target_checks.py
         - ucfnet/runtime/__init__.py
         - ucfnet/runtime/allocator.py
         - ucfnet/runtime/datasets.py
@@ -360,6 +374,7 @@ stages:
         - ucfnet/runtime/precision.py
         - ucfnet/runtime/seeding.py
         - ucfnet/runtime/stage.py
+        - ucfnet/spec_options.py
         - data/manifests/targets
         - data/synthetic               # the images: the sgbm filters match them
         - data/middlebury-motorcycle
@@ -449,6 +464,7 @@ stages:
         - ucfnet/data/formats.py
         - ucfnet/data/manifest.py
         - ucfnet/data/pairs.py
+        - ucfnet/data/rescale.py
         - ucfnet/data/sampling.py
         - ucfnet/data/specs.py
         - ucfnet/data/torch_datasets.py
@@ -466,6 +482,7 @@ stages:
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/store.py
         - ucfnet/runtime
+        - ucfnet/spec_options.py
         - ucfnet/training/__init__.py
         - ucfnet/training/area.py
         - ucfnet/training/distributed.py
@@ -517,6 +534,7 @@ stages:
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
+      - ucfnet/data/rescale.py
       - ucfnet/data/specs.py
       - ucfnet/errors.py
       - ucfnet/inference/__init__.py
@@ -540,6 +558,7 @@ stages:
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
+      - ucfnet/spec_options.py
       - runs/rounds
       - metrics/rounds
       - data/manifests/targets    # the target pairs the ledger lists
@@ -567,6 +586,7 @@ stages:
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
+      - ucfnet/data/rescale.py
       - ucfnet/data/sampling.py
       - ucfnet/data/specs.py
       - ucfnet/data/torch_datasets.py
@@ -589,6 +609,7 @@ stages:
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
+      - ucfnet/spec_options.py
       - ucfnet/training
       - data/manifests/targets
       - data/synthetic
@@ -621,6 +642,8 @@ stages:
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
+      - ucfnet/data/rectification.py
+      - ucfnet/data/rescale.py
       - ucfnet/data/specs.py
       - ucfnet/errors.py
       - ucfnet/evaluation/__init__.py
@@ -641,6 +664,7 @@ stages:
       - ucfnet/pseudo_labels/classical.py
       - ucfnet/pseudo_labels/filters.py
       - ucfnet/pseudo_labels/store.py
+      - ucfnet/pseudo_labels/target_checks.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
@@ -649,6 +673,7 @@ stages:
       - ucfnet/runtime/precision.py
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
+      - ucfnet/spec_options.py
       - data/manifests/targets
       - data/synthetic
       - data/middlebury-motorcycle

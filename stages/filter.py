@@ -1,4 +1,5 @@
-"""DVC stage `filter@rK`: keep the pixels round K's filter trusts; write KITTI PNG labels and Parquet metadata."""
+"""DVC stage `filter@rK`: keep the pixels round K's filter trusts; write KITTI PNG labels and Parquet metadata.
+Unrectified pairs get no label unless their spec says ``unrectified=keep``."""
 
 from __future__ import annotations
 
@@ -6,7 +7,8 @@ from ucfnet.config import params_hash
 from ucfnet.io.checksums import file_checksum
 from ucfnet.io.jsonio import write_json
 from ucfnet.pseudo_labels.store import write_round_labels
-from ucfnet.runtime.datasets import target_pairs
+from ucfnet.pseudo_labels.target_checks import training_pairs
+from ucfnet.runtime.datasets import target_pairs_by_spec
 from ucfnet.runtime.paths import METRICS, round_dir
 from ucfnet.runtime.stage import parse_round, run_stage, start_stage
 
@@ -15,7 +17,7 @@ def main() -> None:
     round_name = parse_round(__doc__)
     ctx = start_stage(f"filter@{round_name}")
     round_params = ctx.params.rounds[round_name]
-    pairs = target_pairs(ctx.params)
+    pairs = training_pairs(target_pairs_by_spec(ctx.params))
     labels = write_round_labels(
         round_dir(round_name) / "predictions", pairs, round_dir(round_name) / "labels",
         method=round_params.filter, threshold=round_params.threshold, round_name=round_name,

@@ -16,6 +16,18 @@ Layouts:
 
 A relative DIR is taken relative to the current working directory (the repository root when a
 DVC stage runs).
+
+Options follow the spec after ``?``, ``&``-separated (``pairs:DIR?scale=0.5``,
+``middlebury-motorcycle?scale=0.5&unrectified=keep``); they say how the pipeline treats the pairs,
+not which pairs there are, so a spec's manifest and name ignore them:
+
+* ``scale=S`` (0 < S ≤ 1, default 1) — the network sees the dataset's images resized by S:
+  disparities are predicted at that size and written back at the input resolution (divided by S),
+  so a camera whose disparities exceed ``model.max_disp`` fits (``docs/own-camera.md``).
+* ``unrectified=keep`` (default ``reject``) — train on pairs the rectification check flags
+  (:mod:`ucfnet.data.rectification`) instead of leaving them out.
+
+The options are parsed by :mod:`ucfnet.spec_options` (which params validation uses too).
 """
 
 from __future__ import annotations
@@ -23,7 +35,7 @@ from __future__ import annotations
 import logging
 import os
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from tqdm import tqdm
@@ -31,6 +43,7 @@ from tqdm import tqdm
 from ucfnet.data.formats import read_disparity
 from ucfnet.data.manifest import RejectedFile, reject, write_rejected
 from ucfnet.data.pairs import SOURCE_DOMAIN, TARGET_DOMAIN, StereoPair, make_pair
+from ucfnet.spec_options import split_options
 from ucfnet.errors import DatasetError, InputFileError
 
 log = logging.getLogger(__name__)
@@ -56,6 +69,11 @@ LAYOUTS = {
 
 KNOWN_KINDS = (*LAYOUTS, *BUILTIN_DATASETS)
 
+def with_options(pairs: list[StereoPair], spec: str) -> list[StereoPair]:
+    """``pairs`` carrying the scale ``spec``'s options give (unchanged when it is 1)."""
+    scale = split_options(spec)[1].scale
+    return pairs if scale == 1.0 else [replace(pair, scale=scale) for pair in pairs]
+
 
 @dataclass
 class ScanResult:
@@ -66,8 +84,8 @@ class ScanResult:
 
 
 def parse_spec(spec: str) -> tuple[str, Path | None]:
-    """Split ``kind:DIR`` (or a built-in name) into (kind, folder or None)."""
-    spec = spec.strip()
+    """Split ``kind:DIR`` (or a built-in name, either with options) into (kind, folder or None)."""
+    spec = split_options(spec)[0]
     if spec in BUILTIN_DATASETS:
         return spec, None
     kind, sep, folder = spec.partition(":")
@@ -124,8 +142,14 @@ def scan_dataset(spec: str, data_root: Path, validate_gt: bool = True) -> ScanRe
     """Scan the folder a spec names; ``validate_gt`` also reads every ground truth once.
 
     Raises :class:`DatasetError` for an unknown kind, a missing or empty folder or a wrong layout,
-    and :class:`InputFileError` naming the file for a bad file in a labelled layout.
+    and :class:`InputFileError` naming the file for a bad file in a labelled layout. The pairs carry
+    the spec's scale (:func:`with_options`).
     """
+    result = _scan(spec, data_root, validate_gt)
+    return ScanResult(with_options(result.pairs, spec), result.rejected)
+
+
+def _scan(spec: str, data_root: Path, validate_gt: bool) -> ScanResult:
     kind, folder = parse_spec(spec)
     if folder is None:
         # Built-ins are always scanned from their folders, never from a manifest: a persisted
@@ -312,7 +336,8 @@ def _scan_unlabelled(folder: Path) -> ScanResult:
 
 
 def spec_name(spec: str) -> str:
-    """A file-name-safe name for a spec (built-ins keep their name; ``kind:DIR`` → ``kind-DIRNAME``)."""
+    """A file-name-safe name for a spec (built-ins keep their name; ``kind:DIR`` → ``kind-DIRNAME``;
+    options are not part of it)."""
     kind, folder = parse_spec(spec)
     if folder is None:
         return kind

@@ -27,6 +27,7 @@ from ucfnet.io.atomic import atomic_write_text
 from ucfnet.io.checkpoints import Checkpoint, load_checkpoint
 from ucfnet.io.jsonio import json_safe
 from ucfnet.metrics import ErrorCounts, error_counts, valid_ground_truth
+from ucfnet.pseudo_labels.target_checks import check_disparity_range
 from ucfnet.runtime.devices import resolve_device
 
 METRIC_KEYS = ("epe", "d1_all", "bad1", "bad2", "bad3")
@@ -187,7 +188,9 @@ def evaluate_pairs(
     ``exclude_beyond_max_disp`` ground truth at or beyond the network's ``max_disp`` is left out
     (errors on a subset, not comparable to published figures). ``on_prediction`` lets the caller
     reuse each prediction (curves, figures); ``with_area=False`` skips the area net where the
-    caller does not use U_area (the errors do not depend on it).
+    caller does not use U_area (the errors do not depend on it). Each pair is predicted at its
+    dataset's scale (``SPEC?scale=S``) and scored against the ground truth at the resolution it
+    was given.
     """
     max_disp = _max_disp(checkpoint) if exclude_beyond_max_disp else None
     total = ErrorCounts()
@@ -203,12 +206,14 @@ def evaluate_pairs(
                 f"{left.shape[1]}x{left.shape[0]} (expected the same size)"
             )
         mask = non_occluded_mask(pair) if non_occluded else None
-        prediction = predict_pair(checkpoint, left, right, device, with_area=with_area)
-        counts = error_counts(prediction.disparity, gt, max_disp, mask)
+        prediction = predict_pair(checkpoint, left, right, device, with_area=with_area, scale=pair.scale)
+        # The network's range at the pair's scale, in the ground truth's pixels.
+        pair_max_disp = None if max_disp is None else max_disp / pair.scale
+        counts = error_counts(prediction.disparity, gt, pair_max_disp, mask)
         total = total.add(counts)
         rows.append({"pair_id": pair.pair_id, "left": str(pair.left), **counts.as_metrics()})
         if on_prediction is not None:
-            valid = valid_ground_truth(gt, max_disp)
+            valid = valid_ground_truth(gt, pair_max_disp)
             if mask is not None:
                 valid &= mask
             on_prediction(pair, left, right, prediction, gt, valid)
@@ -223,14 +228,19 @@ def evaluate_checkpoint(
     device: str | torch.device = "auto",
     non_occluded: bool = False,
     exclude_beyond_max_disp: bool = False,
+    check_range: bool = False,
 ) -> EvaluationResult:
-    """Evaluate one checkpoint on one labelled dataset spec (``middlebury:DIR``, ``kitti2015:DIR``…).
+    """Evaluate one checkpoint on one labelled dataset spec (``middlebury:DIR``, ``kitti2015:DIR``…,
+    ``?scale=S`` to predict it at scale S).
 
     Returns pooled EPE, D1_all, bad-1/2/3 (percent) and per-pair rows; a dataset without ground
-    truth raises :class:`DatasetError`.
+    truth raises :class:`DatasetError`. ``check_range`` first refuses a dataset whose disparities
+    exceed the network's ``max_disp`` at its scale (:mod:`ucfnet.pseudo_labels.target_checks`).
     """
     torch_device = resolve_device(device) if isinstance(device, str) else device
     pairs = pairs_with_ground_truth(spec, data_root)
     checkpoint = load_checkpoint(checkpoint_path, torch_device)
+    if check_range:
+        check_disparity_range(spec, pairs, float(checkpoint.stereo.config["max_disp"]))
     return evaluate_pairs(checkpoint, pairs, torch_device, spec, non_occluded,
                           exclude_beyond_max_disp=exclude_beyond_max_disp)
