@@ -407,6 +407,7 @@ stages:
         - ucfnet/data/formats.py
         - ucfnet/data/manifest.py
         - ucfnet/data/pairs.py
+        - ucfnet/data/rescale.py
         - ucfnet/data/specs.py
         - ucfnet/errors.py
         - ucfnet/evaluation/__init__.py
@@ -436,6 +437,7 @@ stages:
         - ucfnet/runtime/precision.py
         - ucfnet/runtime/seeding.py
         - ucfnet/runtime/stage.py
+        - ucfnet/spec_options.py
         - data/manifests/targets
         - data/synthetic               # the images: SGBM runs on them
         - data/middlebury-motorcycle
