@@ -133,19 +133,21 @@ def test_ingested_pairs_trigger_a_completed_pipeline_run(prefect_server, tmp_pat
 
             deployment = _wait("the served deployment and its automation", served_with_trigger, 120, serve)
             started = time.time()
-            # the harness server is the session's: other tests' ingests emitted their own events before
-            since = EventOccurredFilter(since=datetime.datetime.now(datetime.timezone.utc))
+            # the harness server is the session's: other tests' ingests emitted their own events before.
+            # A filter's `until` defaults to the time it is made, so each read makes its own.
+            start = datetime.datetime.now(datetime.timezone.utc)
+
+            def events_named(name: str) -> list[Any]:
+                occurred = EventOccurredFilter(since=start, until=datetime.datetime.now(datetime.timezone.utc))
+                return client.read_events(EventFilter(event=EventNameFilter(name=[name]), occurred=occurred),
+                                          limit=10).events
+
             state = ingest_flow(root=str(project), min_age_seconds=0, run_pipeline=False, track=False,
                                 return_state=True)
             assert sorted(state.result()["pair_ids"]) == ids
             flush_to_api()
 
-            def pairs_added() -> Any:
-                page = client.read_events(EventFilter(event=EventNameFilter(name=[PAIRS_ADDED_EVENT]), occurred=since),
-                                          limit=10)
-                return page.events
-
-            (event,) = _wait("the pairs-added event on the server", pairs_added, 30, serve)
+            (event,) = _wait("the pairs-added event on the server", lambda: events_named(PAIRS_ADDED_EVENT), 30, serve)
             assert event.resource.id == "ucfnet.dataset.data/ingested"
             assert event.resource[PIPELINE_STARTED_LABEL] == "false"
             assert event.payload["count"] == 2 and sorted(event.payload["pair_ids"]) == ids
@@ -158,9 +160,10 @@ def test_ingested_pairs_trigger_a_completed_pipeline_run(prefect_server, tmp_pat
 
             (run,) = _wait("the triggered pipeline run to finish", completed_run, 90, serve)
             triggered_after = time.time() - started
-            # the automation's own record: it ran the deployment because of this event, creating this run
-            executed = client.read_events(EventFilter(event=EventNameFilter(
-                name=["prefect.automation.action.executed"]), occurred=since), limit=10).events
+            # the automation's own record (persisted a few seconds later): it ran the deployment because of
+            # this event, creating this run
+            executed = _wait("the automation's action-executed event",
+                             lambda: events_named("prefect.automation.action.executed"), 30, serve)
             assert [{"prefect.event." + str(event.id), "prefect.flow-run." + str(run.id)} <= {r.id for r in e.related}
                     for e in executed] == [True], executed
         assert run.state.is_completed(), (run.state, (tmp_path / "serve.log").read_text()[-3000:])
