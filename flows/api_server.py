@@ -17,11 +17,9 @@ import argparse
 import contextlib
 import logging
 import os
-import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -31,9 +29,8 @@ import httpx
 from prefect.settings import PREFECT_API_URL, temporary_settings
 
 from flows.run_records import crash_orphans
+from ucfnet.runtime.lifetime import watch_parent
 
-#: seconds between the child's checks that its parent still lives
-PARENT_POLL_SECONDS = 0.5
 #: seconds the child's graceful shutdown may take before it exits hard
 SHUTDOWN_GRACE_SECONDS = 5.0
 #: seconds to wait for the server to answer /health (SQLite migrations on first start)
@@ -132,15 +129,6 @@ def api_session() -> Iterator[str]:
             os.environ.pop("PREFECT_API_URL", None)
 
 
-def _watch_parent(parent: int) -> None:
-    """Shut this server down once ``parent`` is no longer its parent (it died; we were re-parented)."""
-    while os.getppid() == parent:
-        time.sleep(PARENT_POLL_SECONDS)
-    os.kill(os.getpid(), signal.SIGTERM)
-    time.sleep(SHUTDOWN_GRACE_SECONDS)
-    os._exit(1)
-
-
 def _backlog() -> int:
     """Messages received by the server's in-memory broker that its services have not taken yet."""
     from prefect.server.utilities.messaging.memory import Topic
@@ -186,7 +174,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if os.getppid() != args.parent:
         raise SystemExit(f"api_server: parent {args.parent} is already gone")
-    threading.Thread(target=_watch_parent, args=(args.parent,), daemon=True, name="watch-parent").start()
+    watch_parent(args.parent, grace=SHUTDOWN_GRACE_SECONDS)  # shut down once the parent is gone
     config = uvicorn.Config(create_app(ephemeral=True, final=True), host="127.0.0.1", port=args.port,
                             log_level="error", lifespan="on")
     _settling_server(config).run()

@@ -75,15 +75,17 @@ def stage_order(root: str | os.PathLike[str], targets: Sequence[str] | None = No
 
 
 def dvc_command() -> list[str]:
-    """``dvc`` from the running interpreter's environment (works without an activated venv)."""
-    return [sys.executable, "-m", "dvc"]
+    """``dvc`` from the running interpreter's environment (works without an activated venv), in a
+    process that dies with this one (``ucfnet/runtime/tethered.py``)."""
+    return [sys.executable, "-m", "ucfnet.runtime.tethered", "dvc"]
 
 
 def run_dvc(args: Sequence[str], root: str | os.PathLike[str], emit: Callable[[str], None]) -> tuple[int, list[str]]:
     """Run ``dvc ARGS`` in ``root``, passing each output line to ``emit`` as it arrives.
 
     Returns the exit code and the lines (stderr is merged into stdout so they keep their order).
-    DVC gets SIGTERM when this process dies, even by SIGKILL, and its stage in turn
+    DVC gets SIGTERM when this process dies, even by SIGKILL (the kernel's parent-death signal, and
+    a thread of DVC's process that watches its parent), and its stage in turn
     (``ucfnet/runtime/lifetime.py``): a killed flow leaves no ``dvc repro`` running.
     """
     env = {**os.environ, "DVC_NO_ANALYTICS": "1", "PYTHONUNBUFFERED": "1"}

@@ -12,6 +12,7 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from typing import IO
 
 import pytest
 
@@ -21,8 +22,12 @@ STAGE = textwrap.dedent(
     """
     import sys, time
     from pathlib import Path
+    import ucfnet.runtime.lifetime as lifetime
     from ucfnet.io.atomic import atomic_directory
     from ucfnet.runtime.stage import run_stage, start_stage
+
+    if "--no-kernel-signal" in sys.argv:
+        lifetime._PRCTL = None  # the parent watch alone, as where the kernel's signal never comes
 
     def main():
         start_stage("pretrain", params_path=sys.argv[1])
@@ -39,9 +44,32 @@ STAGE = textwrap.dedent(
 PARENT = textwrap.dedent(
     """
     import subprocess, sys
-    child = subprocess.Popen([sys.executable, "stage.py", sys.argv[1]])
+    child = subprocess.Popen([sys.executable, "stage.py", *sys.argv[1:]])
     print(child.pid, flush=True)
     child.wait()
+    """
+)
+
+#: stands in for the pipeline flow: starts ``dvc repro`` tethered from a worker thread, as a Prefect
+#: task does, says its pid, waits
+FLOW = textwrap.dedent(
+    """
+    import subprocess, sys, threading
+    from ucfnet.runtime.lifetime import set_parent_death_signal
+
+    kernel = "--no-kernel-signal" not in sys.argv
+    tether = ("import sys, ucfnet.runtime.lifetime as lifetime; lifetime._PRCTL = lifetime._PRCTL if "
+              + repr(kernel) + " else None; from ucfnet.runtime.tethered import main; main()")
+
+    def run():
+        child = subprocess.Popen([sys.executable, "-c", tether, "dvc", "repro"],
+                                 preexec_fn=set_parent_death_signal if kernel else None)
+        print(child.pid, flush=True)
+        child.wait()
+
+    worker = threading.Thread(target=run)
+    worker.start()
+    worker.join()
     """
 )
 
@@ -59,17 +87,22 @@ def _alive(pid: int) -> bool:
 def _project(tmp_path: Path) -> dict[str, str]:
     (tmp_path / "stage.py").write_text(STAGE, encoding="utf-8")
     (tmp_path / "parent.py").write_text(PARENT, encoding="utf-8")
+    (tmp_path / "flow.py").write_text(FLOW, encoding="utf-8")
     return {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
 
 
-def _start(tmp_path: Path, env: dict[str, str], script: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, script, str(REPO / "params.yaml")], cwd=tmp_path, env=env,
+def _start(tmp_path: Path, env: dict[str, str], script: str, *args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, script, str(REPO / "params.yaml"), *args], cwd=tmp_path, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+KERNEL_SIGNAL = pytest.mark.parametrize("args", [(), ("--no-kernel-signal",)], ids=["kernel-signal", "watch-only"])
+
+
 @linux_only
-def test_sigkill_of_the_parent_stops_the_stage_and_unwinds_it(tmp_path: Path) -> None:
-    parent = _start(tmp_path, _project(tmp_path), "parent.py")
+@KERNEL_SIGNAL
+def test_sigkill_of_the_parent_stops_the_stage_and_unwinds_it(tmp_path: Path, args: tuple[str, ...]) -> None:
+    parent = _start(tmp_path, _project(tmp_path), "parent.py", *args)
     assert parent.stdout is not None
     stage = int(parent.stdout.readline())
     try:
@@ -113,36 +146,80 @@ def test_a_second_copy_of_a_running_stage_fails_naming_the_stage_and_holder(tmp_
         again.wait()
 
 
-@linux_only
-def test_sigkill_of_dvc_repro_stops_its_stage(tmp_path: Path) -> None:
+def _dvc_project(tmp_path: Path, *stage_args: str) -> dict[str, str]:
     env = {**_project(tmp_path), "DVC_NO_ANALYTICS": "1"}
     subprocess.run(["git", "init", "-q"], cwd=tmp_path, check=True, env=env)
     subprocess.run([sys.executable, "-m", "dvc", "init", "-q"], cwd=tmp_path, check=True, env=env)
     (tmp_path / "dvc.yaml").write_text(
-        f"stages:\n  pretrain:\n    cmd: {sys.executable} stage.py {REPO / 'params.yaml'}\n"
+        f"stages:\n  pretrain:\n    cmd: {sys.executable} stage.py {REPO / 'params.yaml'} {' '.join(stage_args)}\n"
         "    outs:\n      - runs/pretrain\n", encoding="utf-8")
+    return env
+
+
+def _stage_of(parent: int) -> int:
+    found = [int(p.name) for p in Path("/proc").iterdir() if p.name.isdigit() and _parent(p) == parent
+             and b"stage.py" in (p / "cmdline").read_bytes()]
+    assert len(found) == 1, found
+    return found[0]
+
+
+def _read_until_training(stream: IO[str]) -> None:
+    lines = []
+    for line in stream:
+        lines.append(line)
+        if line.strip() == "training":
+            return
+    raise AssertionError("the stage never started:\n" + "".join(lines))
+
+
+def _wait_dead(*pids: int, seconds: float = 30) -> None:
+    deadline = time.monotonic() + seconds
+    while any(_alive(pid) for pid in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+
+
+@linux_only
+@KERNEL_SIGNAL
+def test_sigkill_of_a_flow_stops_its_tethered_dvc_repro_and_the_stage(tmp_path: Path, args: tuple[str, ...]) -> None:
+    """Found on CI's machine: a killed flow (many threads; ``dvc repro`` started from one of them) left
+    ``dvc repro`` and its stage running. The tether's parent watch stops them without the kernel."""
+    env = _dvc_project(tmp_path, *args)
+    flow = _start(tmp_path, env, "flow.py", *args)
+    assert flow.stdout is not None and flow.stderr is not None
+    dvc = int(flow.stdout.readline())
+    _read_until_training(flow.stdout)
+    stage = _stage_of(dvc)
+    try:
+        flow.kill()
+        flow.wait()
+        _wait_dead(dvc, stage)
+        assert not _alive(dvc), "dvc repro outlived its killed flow"
+        assert not _alive(stage), "the stage outlived its killed flow"
+        assert [p.name for p in (tmp_path / "runs").iterdir()] == [".locks"]
+    finally:
+        for pid in (dvc, stage):
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
+@linux_only
+@KERNEL_SIGNAL
+def test_sigkill_of_dvc_repro_stops_its_stage(tmp_path: Path, args: tuple[str, ...]) -> None:
+    env = _dvc_project(tmp_path, *args)
     repro = subprocess.Popen([sys.executable, "-m", "dvc", "repro"], cwd=tmp_path, env=env,
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     assert repro.stdout is not None
-    lines = []
-    for line in repro.stdout:
-        lines.append(line)
-        if line.strip() == "training":
-            break
-    stage = [p for p in Path("/proc").iterdir() if p.name.isdigit() and _parent(p) == repro.pid
-             and b"stage.py" in (p / "cmdline").read_bytes()]
-    assert len(stage) == 1, "".join(lines)
+    _read_until_training(repro.stdout)
+    stage = _stage_of(repro.pid)
     try:
         repro.kill()
         repro.wait()
-        deadline = time.monotonic() + 30
-        while _alive(int(stage[0].name)) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert not _alive(int(stage[0].name)), "the stage outlived its killed dvc repro"
+        _wait_dead(stage)
+        assert not _alive(stage), "the stage outlived its killed dvc repro"
         assert [p.name for p in (tmp_path / "runs").iterdir()] == [".locks"]
     finally:
-        if _alive(int(stage[0].name)):
-            os.kill(int(stage[0].name), signal.SIGKILL)
+        if _alive(stage):
+            os.kill(stage, signal.SIGKILL)
 
 
 def _parent(proc: Path) -> int:

@@ -4,8 +4,11 @@ A ``dvc repro`` (or a pipeline flow) killed with SIGKILL cannot stop its stage, 
 training with parent 1 while the next ``dvc repro`` starts a second copy into the same ``runs/``
 folder. :func:`die_with_parent` asks Linux to send SIGTERM to this process when its parent dies
 (``prctl(PR_SET_PDEATHSIG)``; the signal survives ``exec``, so a launcher may set it for the command
-it starts), and :func:`hold_stage_lock` takes an exclusive ``flock`` per stage, so a second copy
-fails at once naming the stage and the holder. Both are no-ops where the OS lacks them.
+it starts) and, because that signal did not arrive on CI's machine when a multi-threaded parent
+(``dvc repro``, a flow) was killed, also watches its parent (:func:`watch_parent`: a thread that sends
+the same SIGTERM once the process has been re-parented). :func:`hold_stage_lock` takes an exclusive
+``flock`` per stage, so a second copy fails at once naming the stage and the holder. The kernel's
+parts are no-ops where the OS lacks them; the watch works wherever ``getppid`` does.
 """
 
 from __future__ import annotations
@@ -17,6 +20,8 @@ import errno
 import os
 import signal
 import sys
+import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -38,6 +43,9 @@ def _load_prctl() -> Callable[..., int] | None:
 # Resolved once, at import: a ``preexec_fn`` runs between fork and exec, where loading a library is unsafe.
 _PRCTL = _load_prctl()
 
+#: how often a watching thread checks that its process still has the parent that started it
+PARENT_POLL_SECONDS = 0.5
+
 #: the stage locks this process holds, by lock file (the open files keep the ``flock``)
 _HELD: dict[str, int] = {}
 
@@ -48,12 +56,36 @@ def set_parent_death_signal(signum: int = signal.SIGTERM) -> bool:
     return _PRCTL is not None and _PRCTL(_PR_SET_PDEATHSIG, signum, 0, 0, 0) == 0
 
 
-def die_with_parent() -> None:
-    """SIGTERM this process when its parent dies; exit at once if the parent is already gone
-    (it died before the request took effect, so no signal will ever come)."""
+def watch_parent(parent: int, grace: float | None = None) -> threading.Thread:
+    """Send SIGTERM to this process once ``parent`` is no longer its parent (it died and the process
+    was re-parented), from a daemon thread polling ``getppid``; with ``grace``, end the process with
+    ``os._exit(1)`` that many seconds later if SIGTERM did not. Returns the (started) thread."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_SECONDS)
+        os.kill(os.getpid(), signal.SIGTERM)
+        if grace is not None:
+            time.sleep(grace)
+            os._exit(1)
+
+    thread = threading.Thread(target=watch, daemon=True, name="watch-parent")
+    thread.start()
+    return thread
+
+
+def die_with_parent(grace: float | None = None) -> None:
+    """SIGTERM this process when its parent dies, by the kernel's parent-death signal and by
+    :func:`watch_parent` (``grace`` as there); exit at once if the parent is already gone (it died
+    before the request took effect, so no signal will ever come). A process whose parent is init
+    (1) from the start has no parent to outlive."""
     parent = os.getppid()
-    if set_parent_death_signal() and parent != 1 and os.getppid() != parent:
+    if parent == 1:
+        return
+    set_parent_death_signal()
+    if os.getppid() != parent:
         raise SystemExit(128 + signal.SIGTERM)
+    watch_parent(parent, grace)
 
 
 def lock_path(locks: Path, stage: str) -> Path:
