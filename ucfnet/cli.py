@@ -115,7 +115,13 @@ def _evaluate(args: argparse.Namespace) -> None:
 def _seeds(args: argparse.Namespace) -> None:
     import json
 
-    from ucfnet.evaluation.seeds import experiments_from_exp_show, run_exp_show, seed_report, seeds_payload
+    from ucfnet.evaluation.seeds import (
+        experiments_from_exp_show,
+        experiments_from_payload,
+        run_exp_show,
+        seed_report,
+        seeds_payload,
+    )
     from ucfnet.io.atomic import atomic_write_text
     from ucfnet.io.jsonio import write_json
 
@@ -132,6 +138,13 @@ def _seeds(args: argparse.Namespace) -> None:
         if unknown:
             raise InputFileError(f"--names: no finished experiment named {', '.join(unknown)} in dvc exp show")
         experiments = [e for e in experiments if e.name in args.names]
+    if args.keep is not None:
+        try:
+            kept = experiments_from_payload(json.loads(args.keep.read_text()))
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as error:
+            raise InputFileError(f"--keep {args.keep}: not a readable `ucfnet seeds --json` file ({error})") from error
+        fresh = {e.name for e in experiments}
+        experiments = [e for e in kept if e.name not in fresh] + experiments
     report = seed_report(experiments)
     print(report)
     if args.out is not None:
@@ -282,6 +295,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="only these experiments (e.g. leave out one that ran a single stage)")
     seeds.add_argument("--json", type=Path, default=None,
                        help="also write the figures as JSON (metrics/seeds.json: the README tables' seeds)")
+    seeds.add_argument("--keep", type=Path, default=None,
+                       help="also count the experiments of this earlier --json file (their DVC experiments may be"
+                            " gone); one named again is taken from dvc exp show")
     seeds.set_defaults(run=_seeds)
 
     results = sub.add_parser("results", help="regenerate the results tables of the README and docs from metrics/")

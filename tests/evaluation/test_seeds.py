@@ -117,3 +117,28 @@ def test_the_comparison_block_pairs_the_default_with_every_other_variant():
            " -21.00 ± 1.41 (2 seeds) |" in table
     # no LRC AUC in these seeds: the ordering cannot be checked
     assert auc_table(sources).splitlines()[-1].endswith("| — |")
+
+
+def test_keep_adds_new_seeds_to_a_committed_file_whose_experiments_are_gone(tmp_path, capsys):
+    """metrics/seeds.json outlives the DVC experiments it came from (a fresh clone has none): --keep reads
+    them back, figures and all (a file without per-experiment figures too), beside the new ones."""
+    everything = seeds_payload(experiments_from_exp_show(_payload()))
+    first = tmp_path / "seeds.json"
+    first.write_text(json.dumps(seeds_payload([e for e in experiments_from_exp_show(_payload())
+                                               if e.name in ("a0", "a1", "b0")])))
+    only_b1 = [{"rev": "abc", "data": {}, "experiments": [e for e in _payload()[1]["experiments"]
+                                                          if e["name"] == "b1"]}]
+    saved = tmp_path / "exp.json"
+    saved.write_text(json.dumps(only_b1))
+    merged = tmp_path / "merged.json"
+    assert main(["seeds", "--exp-show", str(saved), "--keep", str(first), "--json", str(merged)]) == 0
+    assert json.loads(merged.read_text())["variants"] == everything["variants"]
+    old_style = json.loads(first.read_text())
+    for entry in old_style["experiments"]:
+        del entry["figures"]
+    first.write_text(json.dumps(old_style))
+    assert main(["seeds", "--exp-show", str(saved), "--keep", str(first), "--json", str(merged)]) == 0
+    assert json.loads(merged.read_text())["variants"] == everything["variants"]
+    first.write_text("[1, 2]")
+    assert main(["seeds", "--exp-show", str(saved), "--keep", str(first)]) == 2
+    assert "--keep" in capsys.readouterr().err

@@ -36,6 +36,8 @@ class Experiment:
     name: str
     params: Mapping[str, Any]
     metrics: Mapping[str, Any]
+    #: the figures already flattened (an experiment read back from a seeds file): they replace the metrics'
+    figures: Mapping[str, float] | None = None
 
     @property
     def seed(self) -> Any:
@@ -110,6 +112,8 @@ def quantities(experiment: Experiment) -> dict[str, float]:
 
     ``step/<target>/<a> → <b>`` is one seed's change of the headline from model a to model b: its
     spread over seeds is the paired noise a round's effect has to exceed."""
+    if experiment.figures is not None:
+        return dict(experiment.figures)
     out: dict[str, float] = {}
     for target, per_model in (experiment.metrics.get("metrics/evaluate.json") or {}).items():
         for model, values in per_model.items():
@@ -224,12 +228,32 @@ def seeds_payload(experiments: Sequence[Experiment]) -> dict[str, Any]:
         raise InputFileError("no finished experiment with params and metrics in `dvc exp show`")
     varying = varying_params(experiments)
     return {
-        "experiments": [{"name": e.name, "seed": e.seed, "variant": variant_of(e, varying), "params": dict(e.params)}
-                        for e in experiments],
+        "experiments": [{"name": e.name, "seed": e.seed, "variant": variant_of(e, varying), "params": dict(e.params),
+                         "figures": quantities(e)} for e in experiments],
         "variants": {variant: {name: {"mean": spread.mean, "std": spread.std, "n": len(spread.values),
                                       "values": spread.values} for name, spread in sorted(per.items())}
                      for variant, per in spreads(experiments).items()},
     }
+
+
+def experiments_from_payload(payload: Mapping[str, Any]) -> list[Experiment]:
+    """The experiments of a :func:`seeds_payload` (a committed ``metrics/seeds.json``), figures and
+    all, so a later ``ucfnet seeds --keep`` can add new seeds after the old ones' DVC experiments
+    are gone. A file written before experiments carried their figures gives each experiment the
+    values of its variant in experiment order (as :func:`per_seed` pairs them)."""
+    experiments = list(payload.get("experiments") or [])
+    variants = payload.get("variants") or {}
+    found = []
+    for entry in experiments:
+        figures = entry.get("figures")
+        if figures is None:
+            same = [e for e in experiments if e.get("variant") == entry.get("variant")]
+            position = same.index(entry)
+            figures = {name: spread["values"][position]
+                       for name, spread in (variants.get(entry.get("variant")) or {}).items()
+                       if len(spread.get("values") or []) == len(same)}
+        found.append(Experiment(entry["name"], dict(entry.get("params") or {}), {}, dict(figures)))
+    return found
 
 
 def default_variant(payload: Mapping[str, Any], params: Mapping[str, Any]) -> str | None:
