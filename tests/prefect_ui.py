@@ -105,6 +105,52 @@ def _dismiss_popups(page: Any) -> None:
             button.first.click(timeout=3_000)
 
 
+def _launch(playwright: Any) -> Any:
+    return playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS)
+
+
+def _new_page(browser: Any) -> Any:
+    page = browser.new_page(viewport={"width": 1440, "height": 1000})
+    # The community sign-up dialog can open seconds after the page (late on a loaded
+    # machine) and then blocks every click: Playwright skips it whenever it shows.
+    page.add_locator_handler(page.get_by_role("button", name="Skip", exact=True), lambda skip: skip.click())
+    return page
+
+
+def _open_run_page(page: Any, base: str, flow_run_id: str, run_name: str, timeout_ms: float) -> str:
+    """Open the V2 UI's page of one flow run, wait for its name and the V2 mark, close the first-visit
+    dialogs; returns the page's text."""
+    page.goto(f"{base}{V2_UI}/runs/flow-run/{flow_run_id}", wait_until="domcontentloaded", timeout=timeout_ms)
+    page.get_by_text(run_name).first.wait_for(timeout=timeout_ms)
+    page.get_by_text(V2_MARK, exact=True).first.wait_for(timeout=timeout_ms)
+    _dismiss_popups(page)
+    return page.inner_text("body")
+
+
+def look_at_run_page(base: str, flow_run_id: str, run_name: str, shot: Path,
+                     timeout_ms: float = 90_000) -> tuple[dict[str, str], list[Path]]:
+    """The V2 UI's page of one flow run in headless Chromium: its text as it opens and on its
+    *Details* tab (where *Created By* is), with a screenshot of each (``shot``, ``shot``-details)."""
+    from playwright.sync_api import sync_playwright
+
+    shot.parent.mkdir(parents=True, exist_ok=True)
+    details = shot.with_name(f"{shot.stem}-details{shot.suffix}")
+    texts = {}
+    with sync_playwright() as playwright:
+        browser = _launch(playwright)
+        try:
+            page = _new_page(browser)
+            texts["overview"] = _open_run_page(page, base, flow_run_id, run_name, timeout_ms)
+            page.screenshot(path=str(shot))
+            page.get_by_text("Details", exact=True).first.click(timeout=timeout_ms)
+            page.get_by_text("Created By", exact=True).first.wait_for(timeout=timeout_ms)
+            texts["details"] = page.inner_text("body")
+            page.screenshot(path=str(details))
+        finally:
+            browser.close()
+    return texts, [shot, details]
+
+
 def look_at_flow_run(base: str, flow_run_id: str, run_name: str, task_name: str, artifact_keys: list[str],
                      images_key: str, out_dir: Path, timeout_ms: float = 90_000) -> PageLook:
     """Open the V2 UI's ``/v2/runs/flow-run/ID`` in headless Chromium (the UI a user gets: Prefect
@@ -122,17 +168,10 @@ def look_at_flow_run(base: str, flow_run_id: str, run_name: str, task_name: str,
         look.screenshots.append(shot)
 
     with sync_playwright() as playwright:
-        browser = playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS)
+        browser = _launch(playwright)
         try:
-            page = browser.new_page(viewport={"width": 1440, "height": 1000})
-            # The community sign-up dialog can open seconds after the page (late on a loaded
-            # machine) and then blocks every click: Playwright skips it whenever it shows.
-            page.add_locator_handler(page.get_by_role("button", name="Skip", exact=True), lambda skip: skip.click())
-            page.goto(f"{base}{V2_UI}/runs/flow-run/{flow_run_id}", wait_until="domcontentloaded", timeout=timeout_ms)
-            page.get_by_text(run_name).first.wait_for(timeout=timeout_ms)
-            page.get_by_text(V2_MARK, exact=True).first.wait_for(timeout=timeout_ms)
-            _dismiss_popups(page)
-            look.texts["overview"] = page.inner_text("body")
+            page = _new_page(browser)
+            look.texts["overview"] = _open_run_page(page, base, flow_run_id, run_name, timeout_ms)
             snap(page, "flow-run")
             page.get_by_text("Task Runs", exact=True).first.click(timeout=timeout_ms)
             page.get_by_text(task_name).first.wait_for(timeout=timeout_ms)

@@ -14,6 +14,8 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,11 +24,11 @@ import numpy as np
 import yaml
 from prefect.cli.deploy._triggers import _initialize_deployment_triggers
 from prefect.client.orchestration import get_client
-from prefect.client.schemas.filters import DeploymentFilter, DeploymentFilterId
+from prefect.client.schemas.filters import DeploymentFilter, DeploymentFilterId, FlowFilter, FlowFilterName
 from prefect.events.filters import EventFilter, EventNameFilter, EventOccurredFilter
 from prefect.events.schemas.events import Resource
 from prefect.exceptions import ObjectNotFound
-from prefect.settings import PREFECT_API_URL
+from prefect.settings import PREFECT_API_URL, temporary_settings
 
 from flows.api_server import flush_to_api
 from flows.ingest import DEFAULT_REFRESH, PAIRS_ADDED_EVENT, PIPELINE_STARTED_LABEL, dataset_resource_id, ingest_flow
@@ -104,18 +106,54 @@ def _wait(what: str, probe: Any, timeout: float, serve: subprocess.Popen[str]) -
     raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
-def test_ingested_pairs_trigger_a_completed_pipeline_run(prefect_server, tmp_path: Path) -> None:
-    project = tmp_path / "project"
-    _dvc_project(project)
+@dataclass
+class TriggeredRun:
+    """The pipeline run that the ingest's event started, and how long after the ingest it ended."""
+
+    run: Any
+    seconds: float
+
+
+def _inbox_pairs(project: Path) -> list[str]:
     inbox = project / "data" / "inbox"
     ids = sorted(pair_id_for(_png(inbox / "left" / f"cam{k}.png", k), _png(inbox / "right" / f"cam{k}.png", 50 + k))
                  for k in range(2))
+    old = time.time() - 60  # older than the ingest's settling age
+    for image in inbox.rglob("*.png"):
+        os.utime(image, (old, old))
+    return ids
+
+
+def _ingest_in_process(project: Path, env: dict[str, str]) -> str:
+    state = ingest_flow(root=str(project), min_age_seconds=0, run_pipeline=False, track=False, return_state=True)
+    flush_to_api()
+    return str(state.state_details.flow_run_id)
+
+
+def _ingest_command_line(project: Path, env: dict[str, str]) -> str:
+    """``python -m flows.ingest --no-pipeline``, as a user's cron or shell would run it; its own process
+    sends its events to the server in ``env``. Returns its flow run's id."""
+    done = subprocess.run([PY, "-m", "flows.ingest", "--root", str(project), "--no-pipeline"], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    with get_client(sync_client=True) as client:
+        (run,) = client.read_flow_runs(flow_filter=FlowFilter(name=FlowFilterName(any_=["ucfnet-ingest"])))
+    return str(run.id)
+
+
+def _triggered_run(tmp_path: Path, ingest: Callable[[Path, dict[str, str]], str]) -> TriggeredRun:
+    """flows.serve serving prefect.yaml's pipeline deployment with its trigger, against the server of
+    PREFECT_API_URL; ``ingest`` moves two inbox pairs into data/ingested without starting the pipeline
+    and returns its flow run's id. Asserts the event, the automation's action and the run's work."""
+    project = tmp_path / "project"
+    _dvc_project(project)
+    ids = _inbox_pairs(project)
     # prefect.yaml's pipeline deployment, trigger and all, served alone by the real flows.serve
     spec = tmp_path / "prefect.yaml"
     spec.write_text(yaml.safe_dump({**SPEC, "deployments": [PIPELINE_SPEC]}), encoding="utf-8")
     api_url = PREFECT_API_URL.value()
     env = {**{k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}, "PREFECT_API_URL": api_url,
-           "PREFECT_HOME": str(tmp_path / "prefect"), "PREFECT_RUNNER_POLL_FREQUENCY": "1",
+           "PREFECT_HOME": str(tmp_path / "prefect-client"), "PREFECT_RUNNER_POLL_FREQUENCY": "1",
            "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1", "DVC_NO_ANALYTICS": "1"}
     log = (tmp_path / "serve.log").open("w")
     serve = subprocess.Popen([PY, "-m", "flows.serve", "--spec", str(spec), "--root", str(project)], cwd=REPO,
@@ -142,16 +180,13 @@ def test_ingested_pairs_trigger_a_completed_pipeline_run(prefect_server, tmp_pat
                 return client.read_events(EventFilter(event=EventNameFilter(name=[name]), occurred=occurred),
                                           limit=10).events
 
-            state = ingest_flow(root=str(project), min_age_seconds=0, run_pipeline=False, track=False,
-                                return_state=True)
-            assert sorted(state.result()["pair_ids"]) == ids
-            flush_to_api()
+            ingest_run = ingest(project, env)
 
             (event,) = _wait("the pairs-added event on the server", lambda: events_named(PAIRS_ADDED_EVENT), 30, serve)
             assert event.resource.id == "ucfnet.dataset.data/ingested"
             assert event.resource[PIPELINE_STARTED_LABEL] == "false"
             assert event.payload["count"] == 2 and sorted(event.payload["pair_ids"]) == ids
-            assert f"prefect.flow-run.{state.state_details.flow_run_id}" in {r.id for r in event.related}
+            assert f"prefect.flow-run.{ingest_run}" in {r.id for r in event.related}
 
             def completed_run() -> Any:
                 runs = client.read_flow_runs(deployment_filter=DeploymentFilter(
@@ -170,7 +205,7 @@ def test_ingested_pairs_trigger_a_completed_pipeline_run(prefect_server, tmp_pat
         assert run.parameters == {"root": str(project), "force": ["target_manifests"]}
         assert (project / "ran.log").read_text().split() == ["target_manifests", "adapt"]
         assert (project / "adapted.txt").read_text() == "2"  # the forced rescan saw both new pairs
-        print(f"ingest → event → triggered pipeline run completed in {triggered_after:.1f} s")
+        return TriggeredRun(run, triggered_after)
     finally:
         if serve.poll() is None:
             os.killpg(serve.pid, signal.SIGINT)
@@ -180,3 +215,25 @@ def test_ingested_pairs_trigger_a_completed_pipeline_run(prefect_server, tmp_pat
                 os.killpg(serve.pid, signal.SIGKILL)
         log.close()
 
+
+def test_ingested_pairs_trigger_a_completed_pipeline_run(prefect_server, tmp_path: Path) -> None:
+    triggered = _triggered_run(tmp_path, _ingest_in_process)
+    print(f"ingest → event → triggered pipeline run completed in {triggered.seconds:.1f} s")
+
+
+def test_the_triggered_run_in_the_prefect_ui(tmp_path: Path) -> None:
+    """The same trigger on the local server of docs/prefect.md (``prefect server start``, UI and all),
+    the ingest run from its command line, and the triggered run's page in headless Chromium: the run
+    completed, of the pipeline deployment, created by the automation.
+    UCFNET_UI_SCREENSHOTS=DIR keeps the screenshot (docs/prefect.md shows it)."""
+    from prefect_ui import look_at_run_page, prefect_server, require_browser
+
+    require_browser()
+    with prefect_server(tmp_path / "prefect") as base, temporary_settings(updates={PREFECT_API_URL: f"{base}/api"}):
+        triggered = _triggered_run(tmp_path, _ingest_command_line)
+        screenshots = Path(os.environ.get("UCFNET_UI_SCREENSHOTS") or tmp_path / "shots")
+        texts, shots = look_at_run_page(base, str(triggered.run.id), triggered.run.name,
+                                        screenshots / "triggered-run.png")
+    assert "Completed" in texts["overview"] and "Deployment\nucfnet-pipeline" in texts["overview"], texts
+    assert "ucfnet-pipeline-on-new-pairs" in texts["details"], texts["details"]  # created by the automation
+    assert all(shot.stat().st_size > 10_000 for shot in shots)
