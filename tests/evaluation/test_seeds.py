@@ -113,7 +113,7 @@ def test_the_comparison_block_pairs_the_default_with_every_other_variant():
                       mono={}, seeds=payload, params=params, weights=None)
     table = comparison_table(sources)
     # the default (sgbm) against area: 20 − 40 and 22 − 44, paired per seed
-    assert "| final model, motorcycle (real) bad-2 | `rounds.r1.filter=area` | 21.00 ± 1.41 % | 42.00 ± 2.83 % |" \
+    assert "| final model, motorcycle (real) bad-2 | r1 `area` | 21.00 ± 1.41 % | 42.00 ± 2.83 % |" \
            " -21.00 ± 1.41 (2 seeds) |" in table
     # no LRC AUC in these seeds: the ordering cannot be checked
     assert auc_table(sources).splitlines()[-1].endswith("| — |")

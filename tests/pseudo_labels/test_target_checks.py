@@ -74,6 +74,20 @@ def test_calib_ndisp_beyond_the_range_suggests_a_scale_without_failing(wide: Pat
     assert "ndisp = 100" in caplog.text and "?scale=0.25" in caplog.text
 
 
+def test_a_refusal_with_a_calib_ndisp_is_its_one_message(wide: Path, tmp_path: Path, caplog) -> None:
+    """Found on a 1110x1280 camera: refused at scale 1, the ndisp warning came first, a second line
+    saying what the error says."""
+    generous = tmp_path / "generous"
+    shutil.copytree(wide, generous)
+    for calib in generous.glob("*/calib.txt"):
+        write_calib(calib, dataclasses.replace(read_calib(calib), ndisp=100))
+    spec = f"middlebury:{generous}"
+    with caplog.at_level(logging.WARNING, logger="ucfnet.pseudo_labels.target_checks"), \
+            pytest.raises(DisparityRangeError, match="calib.txt ndisp = 100") as error:
+        check_disparity_range(spec, scan_dataset(spec, tmp_path).pairs, MAX_DISP)
+    assert caplog.records == [] and "?scale=0.25" in str(error.value)
+
+
 def test_unrectified_pairs_leave_training_unless_the_spec_keeps_them(wide: Path, tmp_path: Path, caplog) -> None:
     bent = tmp_path / "bent"
     shutil.copytree(wide, bent)

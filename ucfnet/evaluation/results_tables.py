@@ -33,7 +33,7 @@ from ucfnet.headline import headline_metric
 from ucfnet.mono.kinds import MONO_KINDS
 
 #: the documents whose generated blocks ``ucfnet results`` keeps, relative to the project root
-DOCUMENTS = ("README.md", "docs/results.md", "weights/README.md")
+DOCUMENTS = ("README.md", "docs/results.md", "weights/README.md", "docs/own-camera.md")
 #: the committed files the blocks are made from, relative to the project root
 SOURCES = {
     "evaluate": "metrics/evaluate.json",
@@ -41,8 +41,11 @@ SOURCES = {
     "sparsification": "metrics/sparsification.json",
     "mono": "metrics/mono.json",
     "seeds": "metrics/seeds.json",
+    "camera": "metrics/camera_walkthrough.json",
     "params": "params.yaml",
 }
+#: the sources that may be absent (their blocks say so)
+OPTIONAL_SOURCES = frozenset({"seeds", "camera"})
 #: the card's metrics of the shipped weights: one ``ucfnet evaluate --json`` file a dataset
 WEIGHTS_METRICS = "weights/metrics"
 #: each round's label sources (the ``label_sources@rK`` stages' ``label_sources.json``), by round folder
@@ -74,12 +77,13 @@ class Sources:
     params: Mapping[str, Any]
     weights: Mapping[str, Any] | None
     label_sources: Mapping[str, Any] | None = None
+    camera: Mapping[str, Any] | None = None
 
     @classmethod
     def load(cls, root: Path) -> Sources:
         """Read every source under ``root``; a missing or unreadable one is one error naming it
-        (``metrics/seeds.json`` and the weights' metrics may be absent: their blocks say so)."""
-        loaded = {key: _read(root / path, optional=key == "seeds") for key, path in SOURCES.items()}
+        (:data:`OPTIONAL_SOURCES` and the weights' metrics may be absent: their blocks say so)."""
+        loaded = {key: _read(root / path, optional=key in OPTIONAL_SOURCES) for key, path in SOURCES.items()}
         folder = root / WEIGHTS_METRICS
         loaded["weights"] = {path.stem: _read(path) for path in sorted(folder.glob("*.json"))} or None
         loaded["label_sources"] = {path.parent.name: _read(path) for path in sorted(root.glob(LABEL_SOURCES))} or None
@@ -225,6 +229,31 @@ def _paired(first: Mapping[Any, float], second: Mapping[Any, float]) -> str:
     return f"{statistics.fmean(differences):+.2f} ± {statistics.stdev(differences):.2f} ({len(differences)} seeds)"
 
 
+def variant_name(payload: Mapping[str, Any], variant: str) -> str:
+    """What a variant of a seeds file does to the rounds, said from its params: each round's label
+    filter and threshold, where round 2 starts, and whether the area net is adapted."""
+    params = next((e.get("params") or {} for e in payload.get("experiments") or [] if e.get("variant") == variant), {})
+    rounds = sorted({key.split(".")[1] for key in params if key.startswith("rounds.")})
+    if not rounds:
+        return f"`{variant}`"
+
+    def of(name: str, key: str) -> Any:
+        return params.get(f"rounds.{name}.{key}")
+
+    def rule(name: str) -> str:
+        threshold = of(name, "threshold")
+        return f"{name} `{of(name, 'filter')}`" + ("" if threshold is None else f" t = {threshold}")
+
+    parts = [rule(name) for name in rounds]
+    later = [name for name in rounds[1:] if of(name, "init_model") == of(rounds[0], "init_model")]
+    if later:
+        parts.append(f"{', '.join(later)} from the pre-trained model")
+    adapted = [f"{name} {of(name, 'area_epochs')}" for name in rounds if of(name, "area_epochs")]
+    if adapted:
+        parts.append(f"area net adapted ({', '.join(adapted)} epochs)")
+    return ", ".join(parts)
+
+
 def comparison_table(sources: Sources) -> str:
     """The default's final model against every other committed variant's, paired per seed, and the
     monocular network on the final labels against the one on ground truth."""
@@ -239,7 +268,8 @@ def comparison_table(sources: Sources) -> str:
             metric = headline_metric(target)
             figure = f"eval/{target}/{final}/{metric}"
             mine, theirs = per_seed(sources.seeds, default, figure), per_seed(sources.seeds, other, figure)
-            rows.append([f"final model, {TARGET_LABELS.get(target, target)} {METRIC_NAMES[metric]}", f"`{other}`",
+            rows.append([f"final model, {TARGET_LABELS.get(target, target)} {METRIC_NAMES[metric]}",
+                         variant_name(sources.seeds, other),
                          _spread(_default_variant(sources), figure), _spread(sources.seeds["variants"][other], figure),
                          _paired(mine, theirs)])
     mono = [per_seed(sources.seeds, default, f"mono/{kind}/abs_rel") for kind in ("pseudo_label", "ground_truth")]
@@ -306,6 +336,46 @@ def weights_table(sources: Sources) -> str:
     return _table(["dataset", "pairs", "D1", "bad-2", "bad-1", "EPE"], rows)
 
 
+def _scores(values: Mapping[str, Any]) -> str:
+    return f"D1 {_pct(values['d1_all'])}, bad-2 {_pct(values['bad2'])}, EPE {values['epe']:.2f} px"
+
+
+def camera_table(sources: Sources) -> str:
+    """docs/own-camera.md's walkthrough as measured (``scripts/camera_walkthrough.py``'s JSON)."""
+    walk = sources.camera
+    if not walk:
+        return "No `metrics/camera_walkthrough.json` committed."
+    camera, scale = walk["camera"], walk["scale"]
+    low, high = camera["ground_truth_px"]
+    rows = [[f"`ucfnet infer --dataset {entry['spec']}` (scale 1)",
+             f"refused in {entry['lines']} line: range about {entry['estimated_px']:g} px, suggested scale "
+             f"{entry['suggested_scale']:g}; nothing written" if entry["wrote_nothing"] else "refused, but wrote files"]
+            for entry in walk["refused"].values()]
+    def sizes(entry: Mapping[str, Any]) -> str:
+        return " and ".join("×".join(map(str, shape)) for shape in entry["map_shapes"])
+
+    def written(entry: Mapping[str, Any]) -> str:
+        return (f"{entry['pairs_written']} pairs, {', '.join(entry['maps'])} of {sizes(entry)}, "
+                f"{entry['pairs_per_second']:.2f} pairs/s")
+
+    rows += [[f"`ucfnet infer --dataset {entry['spec']}`", written(entry)]
+             for entry in walk["pretrained_maps"].values()]
+    rows.append([f"`ucfnet evaluate` (shipped weights, scale {scale:g})", _scores(walk["pretrained_scores"])])
+    done = walk.get("round")
+    if done:
+        rows.append(["`dvc repro predict@r1`, target `pairs:data/ingested` (scale 1)", "refused: "
+                     + done["refused_at_scale_1"].split(": disparities")[0].removeprefix("ERROR: ")])
+        rows.append([f"`dvc repro adapt@r1`, target `{done['target']}`",
+                     f"ran {', '.join(done['stages_ran'])} in {done['adapt_seconds'] / 60:.1f} min"])
+        adapted = done["adapted_maps"]
+        rows.append([f"`ucfnet infer --dataset {adapted['spec']}` (round 1's model)", written(adapted)])
+        rows.append([f"`ucfnet evaluate` (round 1's model, scale {scale:g})", _scores(done["adapted_scores"])])
+    header = (f"{camera['pairs']} generated pairs of {camera['rows']}×{camera['columns']}, ground-truth disparities "
+              f"{low:g}–{high:g} px, as `middlebury:DIR/mb` and `pairs:DIR/cam`; `{walk['command']}`, "
+              f"{walk['threads']} CPU thread(s).\n\n")
+    return header + _table(["step", "result"], rows)
+
+
 #: every generated block by name
 BLOCKS: dict[str, Callable[[Sources], str]] = {
     "default-results": default_table,
@@ -315,6 +385,7 @@ BLOCKS: dict[str, Callable[[Sources], str]] = {
     "default-comparison": comparison_table,
     "default-label-sources": label_sources_table,
     "weights-metrics": weights_table,
+    "camera-walkthrough": camera_table,
 }
 
 

@@ -114,17 +114,18 @@ def check_disparity_range(
         def remedy(fit: float) -> str:
             return f"{base}?scale={fit:g} (in params.yaml's targets and evaluate.targets, or on the command line)"
     ndisp = _calib_ndisp(pairs)
-    if ndisp is not None and ndisp * scale > max_disp:
+    estimate = estimate_disparity_range(pairs)
+    seen = estimate.disparity_px * scale if estimate is not None else 0.0
+    refused = seen > max_disp
+    if ndisp is not None and ndisp * scale > max_disp and not refused:  # a refusal names ndisp itself
         log.warning("dataset %r: its calib.txt gives ndisp = %d px, %.0f px at scale %g, beyond model.max_disp ="
                     " %g; %s would fit it", spec, ndisp, ndisp * scale, scale, max_disp,
                     remedy(suggested_scale(ndisp, max_disp)))
-    estimate = estimate_disparity_range(pairs)
     if estimate is None:
         log.warning("dataset %r: SGBM found no consistent match; its disparity range is not checked", spec)
         return None
-    seen = estimate.disparity_px * scale
     at_least = "at least " if estimate.at_search_limit else ""
-    if seen > max_disp:
+    if refused:
         # calib.txt's ndisp is the dataset authors' own bound: the suggestion fits it too.
         reach = max(estimate.disparity_px, float(ndisp or 0))
         fit = suggested_scale(reach, max_disp)
