@@ -60,6 +60,23 @@ def test_a_hand_edited_metric_fails_the_check(tmp_path, capsys):
     assert main(["results", "--check", "--root", str(project)]) == 0
 
 
+def test_the_camera_walkthrough_block_is_its_committed_json(tmp_path, capsys):
+    project = _copy_project(tmp_path)
+    path = project / SOURCES["camera"]
+    if not path.exists():
+        pytest.skip("no metrics/camera_walkthrough.json committed")
+    text = (project / "docs/own-camera.md").read_text()
+    walk = json.loads(path.read_text())
+    assert f"{walk['round']['adapted_scores']['d1_all']:.2f} %" in text and "refused" in text
+    walk["pretrained_maps"]["pairs"]["pairs_per_second"] += 1.0
+    path.write_text(json.dumps(walk))
+    assert main(["results", "--check", "--root", str(project)]) == 2
+    assert "docs/own-camera.md" in capsys.readouterr().err
+    path.unlink()  # absent: the block says so
+    assert main(["results", "--root", str(project)]) == 0
+    assert "No `metrics/camera_walkthrough.json` committed." in (project / "docs/own-camera.md").read_text()
+
+
 def test_an_unknown_block_is_an_error(tmp_path, capsys):
     project = _copy_project(tmp_path)
     readme = project / "README.md"

@@ -363,8 +363,11 @@ def camera_table(sources: Sources) -> str:
     rows.append([f"`ucfnet evaluate` (shipped weights, scale {scale:g})", _scores(walk["pretrained_scores"])])
     done = walk.get("round")
     if done:
-        rows.append(["`dvc repro predict@r1`, target `pairs:data/ingested` (scale 1)", "refused: "
-                     + done["refused_at_scale_1"].split(": disparities")[0].removeprefix("ERROR: ")])
+        refused = re.search(r"reach (?:at least )?about (?P<px>[0-9]+) px.*?Give it a scale that fits: (?P<fit>\S+)",
+                            done["refused_at_scale_1"])
+        rows.append(["`dvc repro predict@r1`, target `pairs:data/ingested` (scale 1)",
+                     f"refused: range about {refused['px']} px, suggested `{refused['fit']}`" if refused
+                     else done["refused_at_scale_1"]])
         rows.append([f"`dvc repro adapt@r1`, target `{done['target']}`",
                      f"ran {', '.join(done['stages_ran'])} in {done['adapt_seconds'] / 60:.1f} min"])
         adapted = done["adapted_maps"]
