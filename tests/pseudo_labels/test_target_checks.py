@@ -83,7 +83,7 @@ def test_a_refusal_with_a_calib_ndisp_is_its_one_message(wide: Path, tmp_path: P
         write_calib(calib, dataclasses.replace(read_calib(calib), ndisp=100))
     spec = f"middlebury:{generous}"
     with caplog.at_level(logging.WARNING, logger="ucfnet.pseudo_labels.target_checks"), \
-            pytest.raises(DisparityRangeError, match="calib.txt ndisp = 100") as error:
+            pytest.raises(DisparityRangeError, match=r"calib\.txt ndisp = 100") as error:
         check_disparity_range(spec, scan_dataset(spec, tmp_path).pairs, MAX_DISP)
     assert caplog.records == [] and "?scale=0.25" in str(error.value)
 
