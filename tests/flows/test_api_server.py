@@ -13,6 +13,7 @@ import pytest
 from prefect.settings import PREFECT_API_URL, temporary_settings
 
 from flows.api_server import api_session
+from processes import alive
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -49,15 +50,6 @@ def _servers_of(parent: int) -> list[int]:
     return found
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    stat = Path(f"/proc/{pid}/stat")
-    return not (stat.exists() and stat.read_text().split()[2] == "Z")
-
-
 def _env(tmp_path: Path) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}
     return {**env, "PREFECT_HOME": str(tmp_path / "prefect"), "PYTHONPATH": str(REPO)}
@@ -77,17 +69,17 @@ def test_sigkill_of_the_flow_process_stops_its_server(tmp_path: Path) -> None:
                 server = int(line.split()[1])
             if line.startswith("FLOW RUNNING"):
                 break
-        assert server is not None and _alive(server), "the flow did not start under its own server"
+        assert server is not None and alive(server), "the flow did not start under its own server"
         assert _servers_of(flow.pid) == [server]
         flow.send_signal(signal.SIGKILL)
         flow.wait()
         deadline = time.monotonic() + 20
-        while _alive(server) and time.monotonic() < deadline:
+        while alive(server) and time.monotonic() < deadline:
             time.sleep(0.25)
-        assert not _alive(server), "the temporary server outlived its killed flow process"
+        assert not alive(server), "the temporary server outlived its killed flow process"
     finally:
         flow.kill()
-        if server is not None and _alive(server):
+        if server is not None and alive(server):
             os.kill(server, signal.SIGKILL)
 
 

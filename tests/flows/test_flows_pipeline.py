@@ -15,6 +15,7 @@ from prefect.artifacts import Artifact
 from flows.artifacts import IMAGES_KEY, METRICS_KEY, STAGES_KEY, metrics_table
 from flows.dvc_stages import StageFailedError, stage_order
 from flows.pipeline import pipeline_flow
+from processes import alive, parent_of
 
 PY = sys.executable
 
@@ -181,13 +182,6 @@ with api_session(), get_client(sync_client=True) as client:
 """
 
 
-def _alive(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
-    except (FileNotFoundError, ProcessLookupError):
-        return False
-
-
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG and /proc are Linux's")
 def test_sigkill_of_the_flow_stops_dvc_and_its_stage_and_the_next_session_marks_it_crashed(tmp_path: Path) -> None:
     repo = Path(__file__).resolve().parents[2]
@@ -200,7 +194,8 @@ stages:
 """)
     (project / "slow_stage.py").write_text(SLOW_STAGE_PY)
     env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}
-    env.update(PREFECT_HOME=str(tmp_path / "prefect"), PYTHONPATH=str(repo), OMP_NUM_THREADS="1")
+    # DVC runs a stage's cmd with $SHELL -c; dash (/bin/sh) keeps itself between dvc and the stage
+    env.update(PREFECT_HOME=str(tmp_path / "prefect"), PYTHONPATH=str(repo), OMP_NUM_THREADS="1", SHELL="/bin/sh")
     flow = subprocess.Popen([PY, "-m", "flows.pipeline", "--root", str(project), "--retries", "0"], cwd=repo,
                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     pids = project / "pids"
@@ -209,14 +204,17 @@ stages:
         while not pids.exists() and flow.poll() is None and time.monotonic() < deadline:
             time.sleep(0.2)
         time.sleep(0.2)  # the file is written in one call; let it land
-        stage, dvc = map(int, pids.read_text().split())
+        stage, shell = map(int, pids.read_text().split())
+        # dash stays between dvc and the stage; a shell that exec-s its command leaves none
+        dvc = parent_of(shell) if Path(f"/proc/{shell}/comm").read_text().strip() == "sh" else shell
         flow.kill()  # SIGKILL: no handler of the flow runs
         flow.wait()
         deadline = time.monotonic() + 30
-        while (_alive(stage) or _alive(dvc)) and time.monotonic() < deadline:
+        while any(map(alive, (stage, shell, dvc))) and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert not _alive(dvc), "dvc repro outlived its killed flow"
-        assert not _alive(stage), "the stage outlived its killed dvc repro"
+        assert not alive(dvc), "dvc repro outlived its killed flow"
+        assert not alive(stage), "the stage outlived its killed dvc repro"
+        assert not alive(shell), "the shell DVC ran the stage in outlived its killed dvc repro"
         assert [p.name for p in (project / "runs").iterdir()] == [".locks"]  # unwound: no temporary output
         # the next flow session marks the killed run crashed instead of leaving it RUNNING for ever
         again = subprocess.run([PY, "-m", "flows.ingest", "--root", str(project), "--no-pipeline", "--no-track"],
@@ -231,5 +229,6 @@ stages:
     finally:
         flow.kill()
         for pid in map(int, pids.read_text().split()) if pids.exists() else ():
-            if _alive(pid):
-                os.kill(pid, 9)
+            for each in (pid, parent_of(pid)):
+                if each > 1 and alive(each):
+                    os.kill(each, 9)

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import IO
 
 import pytest
+from processes import alive, parent_of
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -76,14 +77,6 @@ FLOW = textwrap.dedent(
 linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
 
 
-def _alive(pid: int) -> bool:
-    stat = Path(f"/proc/{pid}/stat")
-    try:
-        return stat.read_text().split()[2] != "Z"
-    except (FileNotFoundError, ProcessLookupError):
-        return False
-
-
 def _project(tmp_path: Path) -> dict[str, str]:
     (tmp_path / "stage.py").write_text(STAGE, encoding="utf-8")
     (tmp_path / "parent.py").write_text(PARENT, encoding="utf-8")
@@ -110,13 +103,13 @@ def test_sigkill_of_the_parent_stops_the_stage_and_unwinds_it(tmp_path: Path, ar
         os.kill(parent.pid, signal.SIGKILL)
         parent.wait()
         deadline = time.monotonic() + 30
-        while _alive(stage) and time.monotonic() < deadline:
+        while alive(stage) and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert not _alive(stage), "the stage outlived its killed parent"
+        assert not alive(stage), "the stage outlived its killed parent"
         runs = tmp_path / "runs"
         assert sorted(p.name for p in runs.iterdir()) == [".locks"]  # SIGTERM unwound: no .pretrain.* left
     finally:
-        if _alive(stage):
+        if alive(stage):
             os.kill(stage, signal.SIGKILL)
 
 
@@ -146,8 +139,9 @@ def test_a_second_copy_of_a_running_stage_fails_naming_the_stage_and_holder(tmp_
         again.wait()
 
 
-def _dvc_project(tmp_path: Path, *stage_args: str) -> dict[str, str]:
-    env = {**_project(tmp_path), "DVC_NO_ANALYTICS": "1"}
+def _dvc_project(tmp_path: Path, *stage_args: str, shell: str = "/bin/sh") -> dict[str, str]:
+    """A DVC project whose one stage is ``stage.py``; DVC runs its ``cmd`` with ``shell -c``."""
+    env = {**_project(tmp_path), "DVC_NO_ANALYTICS": "1", "SHELL": shell}
     subprocess.run(["git", "init", "-q"], cwd=tmp_path, check=True, env=env)
     subprocess.run([sys.executable, "-m", "dvc", "init", "-q"], cwd=tmp_path, check=True, env=env)
     (tmp_path / "dvc.yaml").write_text(
@@ -156,11 +150,17 @@ def _dvc_project(tmp_path: Path, *stage_args: str) -> dict[str, str]:
     return env
 
 
-def _stage_of(parent: int) -> int:
-    found = [int(p.name) for p in Path("/proc").iterdir() if p.name.isdigit() and _parent(p) == parent
-             and b"stage.py" in (p / "cmdline").read_bytes()]
-    assert len(found) == 1, found
-    return found[0]
+def _stage_of(launcher: int) -> list[int]:
+    """The stage's process and any shell between it and ``launcher`` (a shell that does not ``exec``
+    its command, as dash, keeps ``stage.py`` in its own command line), nearest to the launcher first."""
+    chain = []
+    parent = launcher
+    while found := [int(p.name) for p in Path("/proc").iterdir() if p.name.isdigit()
+                    and parent_of(int(p.name)) == parent and b"stage.py" in (p / "cmdline").read_bytes()]:
+        assert len(found) == 1, found
+        chain.append(parent := found[0])
+    assert chain, f"no stage under {launcher}"
+    return chain
 
 
 def _read_until_training(stream: IO[str]) -> None:
@@ -174,56 +174,57 @@ def _read_until_training(stream: IO[str]) -> None:
 
 def _wait_dead(*pids: int, seconds: float = 30) -> None:
     deadline = time.monotonic() + seconds
-    while any(_alive(pid) for pid in pids) and time.monotonic() < deadline:
+    while any(alive(pid) for pid in pids) and time.monotonic() < deadline:
         time.sleep(0.1)
 
 
 @linux_only
 @KERNEL_SIGNAL
 def test_sigkill_of_a_flow_stops_its_tethered_dvc_repro_and_the_stage(tmp_path: Path, args: tuple[str, ...]) -> None:
-    """Found on CI's machine: a killed flow (many threads; ``dvc repro`` started from one of them) left
-    ``dvc repro`` and its stage running. The tether's parent watch stops them without the kernel."""
+    """A killed flow (many threads; ``dvc repro`` started from one of them) leaves neither ``dvc repro``
+    nor its stage running; the tether's parent watch stops them without the kernel's signal."""
     env = _dvc_project(tmp_path, *args)
     flow = _start(tmp_path, env, "flow.py", *args)
     assert flow.stdout is not None and flow.stderr is not None
     dvc = int(flow.stdout.readline())
     _read_until_training(flow.stdout)
-    stage = _stage_of(dvc)
+    *shells, stage = _stage_of(dvc)
     try:
         flow.kill()
         flow.wait()
-        _wait_dead(dvc, stage)
-        assert not _alive(dvc), "dvc repro outlived its killed flow"
-        assert not _alive(stage), "the stage outlived its killed flow"
+        _wait_dead(dvc, *shells, stage)
+        assert not alive(dvc), "dvc repro outlived its killed flow"
+        assert not alive(stage), "the stage outlived its killed flow"
         assert [p.name for p in (tmp_path / "runs").iterdir()] == [".locks"]
     finally:
-        for pid in (dvc, stage):
-            if _alive(pid):
+        for pid in (dvc, *shells, stage):
+            if alive(pid):
                 os.kill(pid, signal.SIGKILL)
 
 
 @linux_only
 @KERNEL_SIGNAL
-def test_sigkill_of_dvc_repro_stops_its_stage(tmp_path: Path, args: tuple[str, ...]) -> None:
-    env = _dvc_project(tmp_path, *args)
+@pytest.mark.parametrize("shell", ["/bin/sh", "/bin/bash"])
+def test_sigkill_of_dvc_repro_stops_its_stage(tmp_path: Path, args: tuple[str, ...], shell: str) -> None:
+    """Found on CI's machine, where ``$SHELL`` is not bash: DVC runs the stage's ``cmd`` with
+    ``$SHELL -c``, and dash (``/bin/sh``) stays between ``dvc repro`` and the stage instead of
+    ``exec``-ing it, so the stage's own parent outlived the killed ``dvc repro``."""
+    if not Path(shell).exists():
+        pytest.skip(f"{shell} is not on this machine")
+    env = _dvc_project(tmp_path, *args, shell=shell)
     repro = subprocess.Popen([sys.executable, "-m", "dvc", "repro"], cwd=tmp_path, env=env,
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     assert repro.stdout is not None
     _read_until_training(repro.stdout)
-    stage = _stage_of(repro.pid)
+    *shells, stage = _stage_of(repro.pid)
     try:
         repro.kill()
         repro.wait()
-        _wait_dead(stage)
-        assert not _alive(stage), "the stage outlived its killed dvc repro"
+        _wait_dead(*shells, stage)
+        assert not alive(stage), "the stage outlived its killed dvc repro"
+        assert not any(map(alive, shells)), "the shell DVC ran the stage in outlived its killed dvc repro"
         assert [p.name for p in (tmp_path / "runs").iterdir()] == [".locks"]
     finally:
-        if _alive(stage):
-            os.kill(stage, signal.SIGKILL)
-
-
-def _parent(proc: Path) -> int:
-    try:
-        return int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
-    except (OSError, IndexError, ValueError):
-        return -1
+        for pid in (*shells, stage):
+            if alive(pid):
+                os.kill(pid, signal.SIGKILL)

@@ -4,11 +4,14 @@ A ``dvc repro`` (or a pipeline flow) killed with SIGKILL cannot stop its stage, 
 training with parent 1 while the next ``dvc repro`` starts a second copy into the same ``runs/``
 folder. :func:`die_with_parent` asks Linux to send SIGTERM to this process when its parent dies
 (``prctl(PR_SET_PDEATHSIG)``; the signal survives ``exec``, so a launcher may set it for the command
-it starts) and, because that signal did not arrive on CI's machine when a multi-threaded parent
-(``dvc repro``, a flow) was killed, also watches its parent (:func:`watch_parent`: a thread that sends
-the same SIGTERM once the process has been re-parented). :func:`hold_stage_lock` takes an exclusive
-``flock`` per stage, so a second copy fails at once naming the stage and the holder. The kernel's
-parts are no-ops where the OS lacks them; the watch works wherever ``getppid`` does.
+it starts) and also watches its launcher (:func:`watch_parent`: a thread that sends the same SIGTERM
+once the process, or a shell between it and its launcher, has been re-parented). The watch is what
+covers a shell in between: DVC runs a stage's ``cmd`` with ``$SHELL -c``, and a shell that does not
+``exec`` its one command (dash, Debian's ``/bin/sh``) stays the stage's parent, alive, when ``dvc
+repro`` is killed; the kernel's signal goes to the shell, which has not asked for one.
+:func:`hold_stage_lock` takes an exclusive ``flock`` per stage, so a second copy fails at once naming
+the stage and the holder. The kernel's parts are no-ops where the OS lacks them; the watch works
+wherever ``getppid`` and ``/proc`` do.
 """
 
 from __future__ import annotations
@@ -56,13 +59,52 @@ def set_parent_death_signal(signum: int = signal.SIGTERM) -> bool:
     return _PRCTL is not None and _PRCTL(_PR_SET_PDEATHSIG, signum, 0, 0, 0) == 0
 
 
+#: command names of shells that a launcher may leave between itself and the command it starts
+SHELLS = frozenset({"sh", "dash", "bash", "zsh", "ksh", "mksh", "ash", "fish", "busybox"})
+
+
+def _parent_of(pid: int) -> int | None:
+    """``pid``'s parent from ``/proc``; None once it is gone (or ``/proc`` is not there)."""
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def _name_of(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/comm").read_text().strip()
+    except OSError:
+        return ""
+
+
+def launcher_chain(parent: int) -> list[tuple[int, int]]:
+    """The ``(pid, its parent)`` links from this process up to its launcher: this process and
+    ``parent``, then, while the parent is a shell (:data:`SHELLS`), the shell and the shell's parent."""
+    chain = [(os.getpid(), parent)]
+    while _name_of(chain[-1][1]) in SHELLS:
+        shell = chain[-1][1]
+        above = _parent_of(shell)
+        if above is None or above <= 1:
+            break
+        chain.append((shell, above))
+    return chain
+
+
+def _still_launched(chain: list[tuple[int, int]]) -> bool:
+    (_, parent), *shells = chain
+    return os.getppid() == parent and all(_parent_of(pid) == above for pid, above in shells)
+
+
 def watch_parent(parent: int, grace: float | None = None) -> threading.Thread:
     """Send SIGTERM to this process once ``parent`` is no longer its parent (it died and the process
-    was re-parented), from a daemon thread polling ``getppid``; with ``grace``, end the process with
+    was re-parented), or a shell in between lost its own parent (:func:`launcher_chain`), from a
+    daemon thread polling ``getppid`` and ``/proc``; with ``grace``, end the process with
     ``os._exit(1)`` that many seconds later if SIGTERM did not. Returns the (started) thread."""
+    chain = launcher_chain(parent)
 
     def watch() -> None:
-        while os.getppid() == parent:
+        while _still_launched(chain):
             time.sleep(PARENT_POLL_SECONDS)
         os.kill(os.getpid(), signal.SIGTERM)
         if grace is not None:
