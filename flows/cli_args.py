@@ -34,14 +34,42 @@ def positive_int(value: str) -> int:
     return number
 
 
-def positive_float(value: str) -> float:
-    """A finite number above 0 (``--interval``, seconds)."""
+def dataset_spec(value: str) -> str:
+    """A dataset spec of the right form (``--dataset``, ``pairs:DIR`` or a built-in name); whether the
+    folder holds pairs is the flow's to find out."""
+    from ucfnet.data.specs import parse_spec
+    from ucfnet.errors import DatasetError
+
+    try:
+        parse_spec(value)
+    except DatasetError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+    return value
+
+
+def _finite(value: str) -> float:
     try:
         number = float(value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
-    if not 0 < number < float("inf"):
+    if number != number or abs(number) == float("inf"):
+        raise argparse.ArgumentTypeError(f"{value} is not a finite number")
+    return number
+
+
+def positive_float(value: str) -> float:
+    """A finite number above 0 (``--interval``, seconds)."""
+    number = _finite(value)
+    if number <= 0:
         raise argparse.ArgumentTypeError(f"{value} is not a finite number above 0")
+    return number
+
+
+def non_negative_float(value: str) -> float:
+    """A finite number of 0 or more (``--min-age``, seconds)."""
+    number = _finite(value)
+    if number < 0:
+        raise argparse.ArgumentTypeError(f"{value} is below 0")
     return number
 
 

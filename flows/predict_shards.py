@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -27,9 +28,10 @@ from prefect.cache_policies import NO_CACHE
 from prefect_dask import DaskTaskRunner
 
 from flows.api_server import api_session
+from flows.cli_args import dataset_spec, existing_file, positive_int
 from ucfnet.data.pairs import StereoPair
 from ucfnet.data.specs import parse_spec, resolve_dataset
-from ucfnet.errors import ConfigError, DatasetError
+from ucfnet.errors import ConfigError, DatasetError, UCFNetError
 from ucfnet.inference.predictor import predict_pairs
 from ucfnet.inference.store import PREDICTION_SCHEMA, PREDICTIONS_TABLE
 from ucfnet.io.atomic import atomic_directory
@@ -148,18 +150,23 @@ def predict_shards_flow(
 def main(argv: list[str] | None = None) -> None:
     """Command line: run the flow once."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--checkpoint", required=True)
-    parser.add_argument("--dataset", required=True, help="dataset spec, e.g. pairs:data/ingested")
+    parser.add_argument("--checkpoint", required=True, type=existing_file, help="a ucfnet checkpoint file")
+    parser.add_argument("--dataset", required=True, type=dataset_spec, help="dataset spec, e.g. pairs:data/ingested")
     parser.add_argument("--out-dir", default="runs/predict_shards/predictions")
-    parser.add_argument("--shard-size", type=int, default=16)
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--shard-size", type=positive_int, default=16)
+    parser.add_argument("--workers", type=positive_int, default=2)
     parser.add_argument("--dask-address", default=None, help=f"scheduler address (default: ${ADDRESS_ENV})")
     parser.add_argument("--device", default="auto")
     args = parser.parse_args(argv)
-    with api_session():
-        predict_shards_flow(checkpoint=args.checkpoint, dataset=args.dataset, out_dir=args.out_dir,
-                            shard_size=args.shard_size, n_workers=args.workers, dask_address=args.dask_address,
-                            device=args.device)
+    try:
+        _resolve_pairs(Path("."), args.dataset, Path("data"))  # a wrong dataset fails before any server starts
+        with api_session():
+            predict_shards_flow(checkpoint=str(args.checkpoint), dataset=args.dataset, out_dir=args.out_dir,
+                                shard_size=args.shard_size, n_workers=args.workers,
+                                dask_address=args.dask_address, device=args.device)
+    except UCFNetError as error:  # the flow run is marked failed; the command line ends on one line
+        print(f"error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ from prefect.events import DeploymentTriggerTypes
 from pydantic import TypeAdapter
 
 from flows.api_server import api_session
-from flows.cli_args import cron, existing_dir, existing_file, positive_float
+from flows.cli_args import cron, existing_dir, existing_file, non_negative_float, positive_float
 
 PREFECT_YAML = Path(__file__).resolve().parents[1] / "prefect.yaml"
 
@@ -44,7 +44,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="project root the flows work in, an existing folder (default: prefect.yaml's)")
     parser.add_argument("--no-pipeline", action="store_true", help="ingest only; do not start adaptation rounds"
                         " (neither from the ingest nor by the pipeline's trigger)")
-    parser.add_argument("--min-age", type=float, default=None, help="seconds an inbox file must be untouched")
+    parser.add_argument("--min-age", type=non_negative_float, default=None,
+                        help="seconds an inbox file must be untouched (0 or more)")
     parser.add_argument("--spec", type=existing_file, default=PREFECT_YAML,
                         help="the deployments file (prefect.yaml)")
     return parser.parse_args(argv)

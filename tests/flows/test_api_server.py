@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 from prefect.settings import PREFECT_API_URL, temporary_settings
+from processes import alive
 
 from flows.api_server import api_session
-from processes import alive
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pytest
 from prefect.artifacts import Artifact
+from processes import alive, parent_of
 
 from flows.artifacts import IMAGES_KEY, METRICS_KEY, STAGES_KEY, metrics_table
 from flows.dvc_stages import StageFailedError, stage_order
 from flows.pipeline import pipeline_flow
-from processes import alive, parent_of
 
 PY = sys.executable
 

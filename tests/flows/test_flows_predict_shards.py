@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flows.predict_shards import ADDRESS_ENV, predict_shards_flow, shard, task_runner
+from flows.predict_shards import ADDRESS_ENV, main, predict_shards_flow, shard, task_runner
 from ucfnet.data.formats import write_image
 from ucfnet.data.specs import resolve_dataset
 from ucfnet.errors import ConfigError
@@ -58,3 +58,35 @@ def test_shards_and_runner_choice(monkeypatch) -> None:
     local = task_runner(n_workers=3)
     assert local.address is None and local.cluster_kwargs["n_workers"] == 3
     assert local.cluster_kwargs["threads_per_worker"] == 1
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--checkpoint", "missing.pt", "--dataset", "pairs:data"], "argument --checkpoint: missing.pt: no such file"),
+    (["--checkpoint", "model.pt", "--dataset", "nonsense"],
+     "argument --dataset: dataset spec 'nonsense': expected KIND:DIR with KIND one of"),
+    (["--checkpoint", "model.pt", "--dataset", "pairs:data", "--shard-size", "0"],
+     "argument --shard-size: 0 is not above 0"),
+])
+def test_a_wrong_argument_is_one_error_line(tmp_path: Path, monkeypatch, capsys, argv: list[str],
+                                            message: str) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "model.pt").write_bytes(b"")  # argparse checks that it is there, not what it holds
+    with pytest.raises(SystemExit) as ended:
+        main(argv)
+    assert ended.value.code == 2
+    err = capsys.readouterr().err
+    assert err.splitlines()[-1].partition(": error: ")[2].startswith(message), err
+    assert "Traceback" not in err and not (tmp_path / "runs").exists()
+
+
+def test_a_folder_without_pairs_is_one_error_line_before_any_server(tmp_path: Path, monkeypatch, capsys) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "empty").mkdir()
+    save_checkpoint(tmp_path / "model.pt", stereo=UCFNet(max_disp=MAX_DISP, width=0.125))
+    with pytest.raises(SystemExit) as ended:
+        main(["--checkpoint", "model.pt", "--dataset", "pairs:empty", "--workers", "1"])
+    assert ended.value.code == 2
+    err = capsys.readouterr().err
+    assert err == ("error: dataset 'pairs:empty': folder empty is empty"
+                   " (expected left/ and right/ folders of images matched by file name)\n"), err
+    assert not (tmp_path / "runs").exists()

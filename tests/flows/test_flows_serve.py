@@ -75,6 +75,8 @@ def test_ctrl_c_pauses_the_schedules_before_the_server_stops(tmp_path: Path) -> 
 
 @pytest.mark.parametrize(("argv", "message"), [
     (["--interval", "-5"], "argument --interval: -5 is not a finite number above 0"),
+    (["--interval", "nan"], "argument --interval: nan is not a finite number"),
+    (["--min-age", "-5"], "argument --min-age: -5 is below 0"),
     (["--cron", "bad"], "argument --cron: 'bad' is not a cron expression (e.g. '*/15 * * * *')"),
     (["--spec", "missing.yaml"], "argument --spec: missing.yaml: no such file"),
     (["--root", "/nonexistent"], "argument --root: /nonexistent: no such directory"),
