@@ -7,10 +7,12 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
+from processes import ctrl_c_as_at_a_terminal
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -35,12 +37,19 @@ def _env(tmp_path: Path) -> dict[str, str]:
     return {**env, "PREFECT_HOME": str(tmp_path / "prefect"), "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
 
 
-def _wait_for(stream, text: str, timeout: float) -> list[str]:
-    seen, deadline = [], time.monotonic() + timeout
-    for line in stream:
-        seen.append(line)
-        if text in line or time.monotonic() > deadline:
-            break
+def _wait_for(process: subprocess.Popen[str], text: str, timeout: float) -> list[str]:
+    """Lines of ``process`` up to the one holding ``text``; its group is killed after ``timeout``
+    seconds, so a process that never says it cannot hang the test."""
+    seen: list[str] = []
+    timer = threading.Timer(timeout, os.killpg, (process.pid, signal.SIGKILL))
+    timer.start()
+    try:
+        for line in process.stdout or ():
+            seen.append(line)
+            if text in line:
+                break
+    finally:
+        timer.cancel()
     return seen
 
 
@@ -50,15 +59,16 @@ def test_ctrl_c_pauses_the_schedules_before_the_server_stops(tmp_path: Path) -> 
     # Its own session, so that the SIGINT below reaches its whole group, as Ctrl-C at a terminal does.
     serve = subprocess.Popen([sys.executable, "-m", "flows.serve", "--root", str(tmp_path / "project"),
                               "--no-pipeline", "--interval", "3600"], cwd=REPO, env=_env(tmp_path),
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                             preexec_fn=ctrl_c_as_at_a_terminal)
     try:
-        assert serve.stdout is not None
-        started = _wait_for(serve.stdout, "via the Prefect UI", timeout=240)  # the start message's last line
+        started = _wait_for(serve, "via the Prefect UI", timeout=240)  # the start message's last line
         assert "via the Prefect UI" in started[-1], "".join(started)
         time.sleep(5)  # the runner starts right after its message
         os.killpg(serve.pid, signal.SIGINT)
-        output = "".join(started) + serve.stdout.read()
-        assert serve.wait(timeout=120) == 0, output
+        rest, _ = serve.communicate(timeout=120)
+        output = "".join(started) + rest
+        assert serve.returncode == 0, output
     finally:
         if serve.poll() is None:
             os.killpg(serve.pid, signal.SIGKILL)

@@ -29,6 +29,7 @@ from prefect.events.filters import EventFilter, EventNameFilter, EventOccurredFi
 from prefect.events.schemas.events import Resource
 from prefect.exceptions import ObjectNotFound
 from prefect.settings import PREFECT_API_URL, temporary_settings
+from processes import ctrl_c_as_at_a_terminal
 
 from flows.api_server import flush_to_api
 from flows.ingest import DEFAULT_REFRESH, PAIRS_ADDED_EVENT, PIPELINE_STARTED_LABEL, dataset_resource_id, ingest_flow
@@ -157,7 +158,8 @@ def _triggered_run(tmp_path: Path, ingest: Callable[[Path, dict[str, str]], str]
            "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1", "DVC_NO_ANALYTICS": "1"}
     log = (tmp_path / "serve.log").open("w")
     serve = subprocess.Popen([PY, "-m", "flows.serve", "--spec", str(spec), "--root", str(project)], cwd=REPO,
-                             env=env, stdout=log, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+                             env=env, stdout=log, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                             preexec_fn=ctrl_c_as_at_a_terminal)
     try:
         with get_client(sync_client=True) as client:
             def served_with_trigger() -> Any:
