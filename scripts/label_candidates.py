@@ -2,8 +2,8 @@
 
 How the default's `sgbm_area` at 0.2 was chosen (docs/results.md, 2026-12-20): on round K's prediction
 store (``runs/rounds/rK/predictions``), pooled per target with ground truth, every rule's density and
-label D1 at U_area thresholds 0.1 … 0.5, beside SGBM's own labels and the equal-density comparison of
-``ucfnet.evaluation.label_sources``:
+label D1 at U_area thresholds 0.1 … 0.5, after the equal-density comparison of round K's own labels
+(``ucfnet.evaluation.label_sources``, as the ``label_sources@rK`` stage writes it):
 
 * ``sgbm_area``: the filter of that name (network disparity where U_area < t, or SGBM passes LRC and agrees);
 * ``fill``: SGBM's LRC pixels with SGBM's disparity, its holes filled by the network where U_area < t;
@@ -21,7 +21,7 @@ import numpy as np
 
 from ucfnet.config import load_params
 from ucfnet.data.formats import read_disparity
-from ucfnet.evaluation.label_sources import PixelSet, compare_sources, pool
+from ucfnet.evaluation.label_sources import PixelSet, pool, round_label_sources
 from ucfnet.inference.store import read_prediction, read_prediction_table
 from ucfnet.pseudo_labels.classical import DEFAULT_LRC_THRESHOLD, pair_sgbm
 from ucfnet.pseudo_labels.filters import keep_below, label_quality, sgbm_area_mask, sgbm_lrc_mask
@@ -37,20 +37,22 @@ def main() -> None:
     args = parser.parse_args()
     params = load_params("params.yaml")
     store = round_dir(args.round) / "predictions"
+    pairs = target_pairs(params)
+    sources = round_label_sources(store, round_dir(args.round) / "labels", pairs, params.sgbm, args.round)
     table = read_prediction_table(store)
     npz_of = dict(zip(table["pair_id"], table["npz"]))
     by_dataset: dict[str, list[PixelSet]] = {}
-    for pair in target_pairs(params):
+    for pair in pairs:
         if pair.disparity is None:
             continue
         prediction = read_prediction(store / npz_of[pair.pair_id])
         sgbm = pair_sgbm(pair, params.sgbm.num_disparities, params.sgbm.block_size)
         sgbm_label = np.where(sgbm_lrc_mask(sgbm.disparity, sgbm.discrepancy, DEFAULT_LRC_THRESHOLD), sgbm.disparity, 0)
-        by_dataset.setdefault(pair.dataset, []).append(PixelSet(
+        by_dataset.setdefault(pair.dataset, []).append(PixelSet(  # SGBM's labels stand in for the round's
             prediction.disparity, prediction.sigma, prediction.area, sgbm, sgbm_label, read_disparity(pair.disparity)))
     for dataset, sets in sorted(by_dataset.items()):
         pixels = pool(sets)
-        print(dataset, json.dumps(compare_sources(pixels)))
+        print(dataset, json.dumps(sources[dataset]))
         lrc = sgbm_lrc_mask(pixels.sgbm_disparity, pixels.sgbm_discrepancy, DEFAULT_LRC_THRESHOLD)
         for threshold in THRESHOLDS:
             sure = keep_below(pixels.disparity, pixels.area, threshold)
