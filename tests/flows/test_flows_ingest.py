@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 import pytest
 import yaml
+from counting_project import counting_project
 from prefect.artifacts import Artifact
 from prefect.client.schemas.schedules import CronSchedule
 from prefect.flows import load_flow_from_entrypoint
@@ -109,24 +110,7 @@ def test_crash_after_copy_then_rerun(prefect_server, tmp_path: Path, monkeypatch
 def test_new_pairs_start_the_pipeline(prefect_server, tmp_path: Path) -> None:
     # Like the real project: `target_manifests` rescans the data but does not list data/ingested as a
     # dependency, so the ingest forces it; `adapt` re-runs only because its output changed.
-    env = {**os.environ, "DVC_NO_ANALYTICS": "1"}
-    subprocess.run(["git", "init", "-q"], cwd=tmp_path, check=True, env=env)
-    subprocess.run([PY, "-m", "dvc", "init", "-q"], cwd=tmp_path, check=True, env=env)
-    (tmp_path / "step.py").write_text(
-        "import pathlib, sys\n"
-        "name = sys.argv[1]\n"
-        "open('ran.log', 'a').write(name + '\\n')\n"
-        "if name == 'target_manifests':\n"
-        "    n = len(list(pathlib.Path('data/ingested/left').iterdir()))\n"
-        "    pathlib.Path('count.txt').write_text(str(n))\n"
-        "else:\n"
-        "    pathlib.Path('adapted.txt').write_text(pathlib.Path('count.txt').read_text())\n"
-    )
-    (tmp_path / "dvc.yaml").write_text(
-        f"stages:\n  target_manifests:\n    cmd: {PY} step.py target_manifests\n    outs:\n      - count.txt\n"
-        f"  adapt:\n    cmd: {PY} step.py adapt\n    deps:\n      - count.txt\n"
-        "    outs:\n      - adapted.txt\n"
-    )
+    counting_project(tmp_path)
     _inbox(tmp_path)
     ingest_flow(root=str(tmp_path), min_age_seconds=0, stage_retries=0)
     assert (tmp_path / "adapted.txt").read_text() == "2"

@@ -22,6 +22,7 @@ from typing import Any
 import cv2
 import numpy as np
 import yaml
+from counting_project import counting_project
 from prefect.cli.deploy._triggers import _initialize_deployment_triggers
 from prefect.client.orchestration import get_client
 from prefect.client.schemas.filters import DeploymentFilter, DeploymentFilterId, FlowFilter, FlowFilterName
@@ -70,29 +71,6 @@ def test_the_trigger_is_prefect_yamls_in_serve_and_deploy() -> None:
     assert served["ucfnet-ingest"].parameters["run_pipeline"] is False
     assert served["ucfnet-ingest"].schedules  # beside its schedule
     assert all(not d.triggers for d in build_deployments(parse_args(["--no-pipeline"])))
-
-
-def _dvc_project(root: Path) -> None:
-    """Two stages like the real project's: ``target_manifests`` counts the ingested pairs (it does not
-    list data/ingested as a dependency, so only a forced run sees new pairs), ``adapt`` copies the count."""
-    env = {**os.environ, "DVC_NO_ANALYTICS": "1"}
-    root.mkdir()
-    subprocess.run(["git", "init", "-q"], cwd=root, check=True, env=env)
-    subprocess.run([PY, "-m", "dvc", "init", "-q"], cwd=root, check=True, env=env)
-    (root / "step.py").write_text(
-        "import pathlib, sys\n"
-        "name = sys.argv[1]\n"
-        "open('ran.log', 'a').write(name + '\\n')\n"
-        "if name == 'target_manifests':\n"
-        "    n = len(list(pathlib.Path('data/ingested/left').iterdir()))\n"
-        "    pathlib.Path('count.txt').write_text(str(n))\n"
-        "else:\n"
-        "    pathlib.Path('adapted.txt').write_text(pathlib.Path('count.txt').read_text())\n"
-    )
-    (root / "dvc.yaml").write_text(
-        f"stages:\n  target_manifests:\n    cmd: {PY} step.py target_manifests\n    outs:\n      - count.txt\n"
-        f"  adapt:\n    cmd: {PY} step.py adapt\n    deps:\n      - count.txt\n    outs:\n      - adapted.txt\n"
-    )
 
 
 def _wait(what: str, probe: Any, timeout: float, serve: subprocess.Popen[str]) -> Any:
@@ -147,7 +125,7 @@ def _triggered_run(tmp_path: Path, ingest: Callable[[Path, dict[str, str]], str]
     PREFECT_API_URL; ``ingest`` moves two inbox pairs into data/ingested without starting the pipeline
     and returns its flow run's id. Asserts the event, the automation's action and the run's work."""
     project = tmp_path / "project"
-    _dvc_project(project)
+    counting_project(project)
     ids = _inbox_pairs(project)
     # prefect.yaml's pipeline deployment, trigger and all, served alone by the real flows.serve
     spec = tmp_path / "prefect.yaml"
