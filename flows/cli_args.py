@@ -4,6 +4,7 @@ flag and what was expected, before any server starts or any file is created."""
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 
@@ -52,7 +53,7 @@ def _finite(value: str) -> float:
         number = float(value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
-    if number != number or abs(number) == float("inf"):
+    if not math.isfinite(number):
         raise argparse.ArgumentTypeError(f"{value} is not a finite number")
     return number
 
