@@ -1,4 +1,5 @@
-"""The ``ucfnet`` console script: ``infer``, ``evaluate``, ``seeds``, ``results``, ``import-cfnet`` and ``export``."""
+"""The ``ucfnet`` console script: ``infer``, ``evaluate``, ``seeds``, ``results``, ``import-cfnet``, ``export``
+and ``campaign``."""
 
 from __future__ import annotations
 
@@ -110,6 +111,30 @@ def _evaluate(args: argparse.Namespace) -> None:
     if args.json is not None:
         result.to_json(args.json)
         print(f"metrics written to {args.json}")
+
+
+def _campaign(args: argparse.Namespace) -> None:
+    import torch
+
+    from ucfnet.runtime.devices import resolve_device
+    from ucfnet.training.campaign import export_ema, prepare_eval_data, read_config, run_piece, zero_shot_evaluator
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    device = resolve_device(args.device)
+    if args.export is not None:
+        _output_file(args.export, "--export")
+        print(f"EMA weights written to {export_ema(args.dir, args.export)}")
+        return
+    config = read_config(args.dir) if (args.dir / "config.json").is_file() else None
+    eval_sets = config.eval_sets if config is not None else None
+    evaluator = None
+    if not args.no_eval:
+        sets = prepare_eval_data(args.data_root, eval_sets)
+        evaluator = zero_shot_evaluator(sets, args.data_root, device)
+    state = run_piece(args.dir, Path("."), budget_s=args.hours * 3600, checkpoint_s=args.checkpoint_minutes * 60,
+                      device=device, evaluator=evaluator, max_steps=args.max_steps)
+    print(f"campaign {args.dir}: step {state.step}, piece {state.pieces}, {state.wall_s / 3600:.2f} h in all")
 
 
 def _seeds(args: argparse.Namespace) -> None:
@@ -324,6 +349,20 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--max-pixels", type=_positive_int, default=DEFAULT_MAX_PIXELS,
                         help=f"refuse a graph above this many pixels (default: {DEFAULT_MAX_PIXELS})")
     export.set_defaults(run=_export)
+    campaign = sub.add_parser("campaign", help="resume the pre-training campaign from weights/campaign/ for one piece")
+    campaign.add_argument("--dir", type=Path, default=Path("weights/campaign"), help="the campaign's folder")
+    campaign.add_argument("--hours", type=float, default=2.4, help="the piece's length (default: 2.4)")
+    campaign.add_argument("--checkpoint-minutes", type=float, default=20.0,
+                          help="state, log line and zero-shot metrics this often (default: 20)")
+    campaign.add_argument("--max-steps", type=_positive_int, default=None, help="stop after this many steps")
+    campaign.add_argument("--device", default="cpu", help="cpu or cuda (a GPU burst; default: cpu)")
+    campaign.add_argument("--threads", type=int, default=1, help="torch threads (default: 1; 0 leaves torch's)")
+    campaign.add_argument("--data-root", type=Path, default=Path("runs/campaign-data"),
+                          help="where the evaluation sets are generated (default: runs/campaign-data)")
+    campaign.add_argument("--no-eval", action="store_true", help="log no zero-shot metrics (a dry run)")
+    campaign.add_argument("--export", type=Path, default=None,
+                          help="write the EMA network as a checkpoint here instead of training")
+    campaign.set_defaults(run=_campaign)
     return parser
 
 

@@ -1,0 +1,68 @@
+"""The pre-training campaign's sample stream: sample ``i`` is a pure function of (seed, i).
+
+Every sample is a fresh scene of the ``campaign`` synthetic domain
+(:data:`~ucfnet.data.synthetic.STYLES`), with its own disparity range: the upper end is drawn
+from ``max_disp · U(0.3, 0.97)`` with a square-root bias toward large disparities, so labels cover
+0…``max_disp`` and much of their mass lies where the real targets' near objects are. The scene is
+rendered at the crop size divided by a random scale and stretch, resized to the crop (disparity
+multiplied by the horizontal factor), then augmented (:class:`~ucfnet.data.augment.GeneralisingAugment`).
+
+The stream position is the only data state a resumed campaign needs: step ``s`` of batch ``b``
+takes samples ``s·b … s·b + b − 1``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ucfnet.data.augment import GeneralisingAugment, generalising_augment, rescale_pair, scale_factors
+from ucfnet.data.synthetic import render_scene, scene_rng
+from ucfnet.data.torch_datasets import to_chw
+
+#: the scene stream of :func:`scene_rng` the campaign's scenes come from (0 is a written dataset,
+#: 1 the on-the-fly pre-training pairs)
+CAMPAIGN_STREAM = 2
+CAMPAIGN_KIND = "campaign"
+
+
+@dataclass(frozen=True)
+class CampaignStream:
+    """Rendered, augmented training samples of the campaign."""
+
+    crop_hw: tuple[int, int]
+    max_disp: float
+    seed: int = 0
+    #: the fraction of ``max_disp`` a scene's largest disparity is drawn from
+    top_fraction: tuple[float, float] = (0.3, 0.97)
+    min_disparity: tuple[float, float] = (0.5, 4.0)
+    augmentation: GeneralisingAugment = field(default_factory=GeneralisingAugment)
+
+    def disparity_range(self, rng: np.random.Generator) -> tuple[float, float]:
+        """One scene's (min, max) disparity, in crop pixels after the horizontal rescale."""
+        lo_frac, hi_frac = self.top_fraction
+        top = self.max_disp * (lo_frac + (hi_frac - lo_frac) * math.sqrt(rng.uniform()))
+        return float(rng.uniform(*self.min_disparity)), float(top)
+
+    def sample(self, index: int) -> dict[str, torch.Tensor]:
+        """Sample ``index`` of the stream: ``left``/``right`` (3, h, w), ``disparity`` (h, w), 0 = invalid."""
+        rng = np.random.default_rng([self.seed, CAMPAIGN_STREAM, int(index)])
+        fx, fy = scale_factors(rng, self.augmentation)
+        low, high = self.disparity_range(rng)
+        height, width = self.crop_hw
+        render_hw = (max(8, math.ceil(height / fy)), max(8, math.ceil(width / fx)))
+        scene = render_scene(scene_rng(self.seed, CAMPAIGN_KIND, int(index), CAMPAIGN_STREAM), CAMPAIGN_KIND,
+                             *render_hw, low / fx, max(high / fx, low / fx + 1.0))
+        left, right, disparity = scene.left, scene.right, scene.disparity
+        if render_hw != (height, width):
+            left, right, disparity = rescale_pair(left, right, disparity, (height, width))
+        left, right = generalising_augment(rng, left, right, self.augmentation)
+        return {"left": to_chw(left), "right": to_chw(right), "disparity": torch.from_numpy(disparity)}
+
+    def batch(self, first: int, size: int) -> dict[str, torch.Tensor]:
+        """Samples ``first … first + size − 1`` stacked into a batch."""
+        items = [self.sample(first + k) for k in range(size)]
+        return {key: torch.stack([item[key] for item in items]) for key in items[0]}
