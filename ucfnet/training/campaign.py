@@ -285,6 +285,8 @@ def run_piece(folder: Path, root: Path, *, budget_s: float, checkpoint_s: float 
         losses.clear()
         parts.clear()
 
+    if state.step == 0 and not read_log(folder):
+        checkpoint()  # the starting network's zero-shot metrics: the learning curve's first point
     bar = _progress(config.total_steps, state.step, progress)
     while state.step < config.total_steps:
         if time.monotonic() - started >= budget_s or (max_steps is not None and state.step - first_step >= max_steps):
