@@ -5,7 +5,7 @@ Every sample is a fresh scene of the ``campaign`` synthetic domain
 from ``max_disp · U(0.3, 0.97)`` with a square-root bias toward large disparities, so labels cover
 0…``max_disp`` and much of their mass lies where the real targets' near objects are. The scene is
 rendered at the crop size divided by a random scale and stretch, resized to the crop (disparity
-multiplied by the horizontal factor), then augmented (:class:`~ucfnet.data.augment.GeneralisingAugment`).
+multiplied by the horizontal factor), then augmented (:class:`~ucfnet.data.campaign_augment.GeneralisingAugment`).
 
 The stream position is the only data state a resumed campaign needs: step ``s`` of batch ``b``
 takes samples ``s·b … s·b + b − 1``.
@@ -13,20 +13,44 @@ takes samples ``s·b … s·b + b − 1``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
-from ucfnet.data.augment import GeneralisingAugment, generalising_augment, rescale_pair, scale_factors
-from ucfnet.data.synthetic import render_scene, scene_rng
+from ucfnet.data.campaign_augment import GeneralisingAugment, generalising_augment, rescale_pair, scale_factors
+from ucfnet.data.synthetic import STYLES, DomainStyle, SyntheticScene, _nonoccluded, _photometric, _render_view, \
+    _scene_layers
 from ucfnet.data.torch_datasets import to_chw
 
-#: the scene stream of :func:`scene_rng` the campaign's scenes come from (0 is a written dataset,
-#: 1 the on-the-fly pre-training pairs)
+#: the key of the campaign's scenes in ``numpy.random.default_rng([seed, CAMPAIGN_DOMAIN, index,
+#: CAMPAIGN_STREAM])``: after :data:`~ucfnet.data.synthetic.DOMAIN_KINDS`' three domains, on a stream
+#: of its own (0 is a written dataset, 1 the on-the-fly pre-training pairs)
+CAMPAIGN_DOMAIN = 3
 CAMPAIGN_STREAM = 2
-CAMPAIGN_KIND = "campaign"
+
+#: the campaign's scenes: the source's textures (and scikit-image's cat), 10-30 occluding objects,
+#: more of them slanted, mild sensor effects and a left/right exposure difference
+CAMPAIGN_STYLE = dataclasses.replace(
+    STYLES["source"],
+    photos=(*STYLES["source"].photos, "cat"), photo_probability=0.65, n_objects=(10, 30),
+    object_radius=(0.04, 0.3), slanted_probability=0.7, max_slant=0.2, gamma=(0.85, 1.2),
+    exposure=(0.75, 1.25), stereo_exposure_jitter=0.05, blur_sigma=(0.0, 0.6), noise_sigma=(0.0, 0.01),
+)
+
+
+def render_campaign_scene(rng: np.random.Generator, style: DomainStyle, height: int, width: int,
+                          min_disparity: float, max_disparity: float) -> SyntheticScene:
+    """One pair of ``style``'s domain, rendered as :func:`~ucfnet.data.synthetic.render_scene` renders
+    the pipeline's domains (exact disparities and occlusions)."""
+    layers = _scene_layers(rng, style, height, width, (min_disparity, max_disparity))
+    left, disparity, visible_left = _render_view(layers, height, width, right=False)
+    right, right_disparity, visible_right = _render_view(layers, height, width, right=True)
+    left, right = _photometric(rng, style, left, right, False)
+    return SyntheticScene(left, right, disparity, right_disparity,
+                          _nonoccluded(disparity, visible_left, visible_right))
 
 
 @dataclass(frozen=True)
@@ -54,8 +78,9 @@ class CampaignStream:
         low, high = self.disparity_range(rng)
         height, width = self.crop_hw
         render_hw = (max(8, math.ceil(height / fy)), max(8, math.ceil(width / fx)))
-        scene = render_scene(scene_rng(self.seed, CAMPAIGN_KIND, int(index), CAMPAIGN_STREAM), CAMPAIGN_KIND,
-                             *render_hw, low / fx, max(high / fx, low / fx + 1.0))
+        scene_key = [self.seed, CAMPAIGN_DOMAIN, int(index), CAMPAIGN_STREAM]
+        scene = render_campaign_scene(np.random.default_rng(scene_key), CAMPAIGN_STYLE, *render_hw, low / fx,
+                                      max(high / fx, low / fx + 1.0))
         left, right, disparity = scene.left, scene.right, scene.disparity
         if render_hw != (height, width):
             left, right, disparity = rescale_pair(left, right, disparity, (height, width))

@@ -43,9 +43,7 @@ from ucfnet.data.formats import Calibration, write_calib, write_image, write_occ
 from ucfnet.data.textures import random_texture, texture_affine
 from ucfnet.errors import DatasetError
 
-#: domain kinds; their order keys :func:`scene_rng` (append, never reorder). ``campaign`` is the
-#: pre-training campaign's source (:mod:`ucfnet.training.campaign`): cluttered, occluders, mild sensor effects
-DOMAIN_KINDS = ("source", "target", "holdout", "campaign")
+DOMAIN_KINDS = ("source", "target", "holdout")
 
 
 @dataclass(frozen=True)
@@ -115,17 +113,6 @@ STYLES = {
         object_radius=(0.12, 0.4), slanted_probability=0.7, max_slant=0.2, ground_probability=1.0,
         tint_photos=True, gamma=(0.6, 1.6), exposure=(0.6, 1.4), stereo_exposure_jitter=0.06,
         blur_sigma=(0.3, 1.2), noise_sigma=(0.008, 0.03),
-    ),
-    # The pre-training campaign's source: the source's textures, 10-30 occluding objects, more of them
-    # slanted, mild sensor effects and a left/right exposure difference (its disparity range is drawn
-    # per scene by the campaign's sampler).
-    "campaign": DomainStyle(
-        photos=("astronaut", "coffee", "chelsea", "rocket", "immunohistochemistry", "hubble_deep_field",
-                "colorwheel", "logo", "cat"),
-        procedural=("noise", "stripes", "checker"), photo_probability=0.65, n_objects=(10, 30),
-        object_radius=(0.04, 0.3), slanted_probability=0.7, max_slant=0.2, ground_probability=0.5,
-        tint_photos=False, gamma=(0.85, 1.2), exposure=(0.75, 1.25), stereo_exposure_jitter=0.05,
-        blur_sigma=(0.0, 0.6), noise_sigma=(0.0, 0.01), ground_bottom=(0.5, 1.0),
     ),
     # Held out: no choice of the project is tuned on it. Textures of its own (text, a phantom,
     # Voronoi cells, rings), a lens with vignetting, JPEG compression.
