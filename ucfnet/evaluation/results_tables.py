@@ -28,12 +28,14 @@ from typing import Any
 import yaml
 
 from ucfnet.errors import InputFileError
+from ucfnet.evaluation.campaign_tables import campaign_curve_table, train_profile_table
+from ucfnet.evaluation.markdown import markdown_table
 from ucfnet.evaluation.seeds import AUC_SOURCES, default_variant, per_seed
 from ucfnet.headline import headline_metric
 from ucfnet.mono.kinds import MONO_KINDS
 
 #: the documents whose generated blocks ``ucfnet results`` keeps, relative to the project root
-DOCUMENTS = ("README.md", "docs/results.md", "weights/README.md", "docs/own-camera.md")
+DOCUMENTS = ("README.md", "docs/results.md", "weights/README.md", "docs/own-camera.md", "docs/training.md")
 #: the committed files the blocks are made from, relative to the project root
 SOURCES = {
     "evaluate": "metrics/evaluate.json",
@@ -48,6 +50,9 @@ SOURCES = {
 OPTIONAL_SOURCES = frozenset({"seeds", "camera"})
 #: the card's metrics of the shipped weights: one ``ucfnet evaluate --json`` file a dataset
 WEIGHTS_METRICS = "weights/metrics"
+#: the pre-training campaign's log (one JSON line a checkpoint) and the training-step profile
+CAMPAIGN_LOG = "weights/campaign/log.jsonl"
+TRAIN_PROFILE = "benchmarks/results/train_profile.json"
 #: each round's label sources (the ``label_sources@rK`` stages' ``label_sources.json``), by round folder
 LABEL_SOURCES = "metrics/rounds/*/label_sources.json"
 
@@ -78,6 +83,8 @@ class Sources:
     weights: Mapping[str, Any] | None
     label_sources: Mapping[str, Any] | None = None
     camera: Mapping[str, Any] | None = None
+    campaign: Sequence[Mapping[str, Any]] | None = None
+    train_profile: Mapping[str, Any] | None = None
 
     @classmethod
     def load(cls, root: Path) -> Sources:
@@ -87,6 +94,9 @@ class Sources:
         folder = root / WEIGHTS_METRICS
         loaded["weights"] = {path.stem: _read(path) for path in sorted(folder.glob("*.json"))} or None
         loaded["label_sources"] = {path.parent.name: _read(path) for path in sorted(root.glob(LABEL_SOURCES))} or None
+        log = root / CAMPAIGN_LOG
+        loaded["campaign"] = _read_lines(log) if log.exists() else None
+        loaded["train_profile"] = _read(root / TRAIN_PROFILE, optional=True)
         return cls(**loaded)
 
 
@@ -100,6 +110,13 @@ def _read(path: Path, optional: bool = False) -> Any:
         return yaml.safe_load(text) if path.suffix in (".yaml", ".yml") else json.loads(text)
     except (OSError, ValueError, yaml.YAMLError) as error:
         raise InputFileError(f"{path}: not readable as {path.suffix[1:]} ({error})") from error
+
+
+def _read_lines(path: Path) -> list[Any]:
+    try:
+        return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    except (OSError, ValueError) as error:
+        raise InputFileError(f"{path}: not readable as JSON lines ({error})") from error
 
 
 def _pct(value: float | None) -> str:
@@ -127,12 +144,6 @@ def _round_label(params: Mapping[str, Any], name: str, final: str) -> str:
 def _targets(sources: Sources) -> list[str]:
     order = list(sources.params.get("evaluate", {}).get("targets") or [])
     return [t for t in order if t in sources.evaluate] + sorted(set(sources.evaluate) - set(order))
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(row) + " |" for row in rows]
-    return "\n".join(lines)
 
 
 def _default_name(sources: Sources) -> str | None:
@@ -170,7 +181,7 @@ def default_table(sources: Sources) -> str:
             row.append(_pct((sources.evaluate[target].get(model) or {}).get(metric)))
             row.append(_spread(figures, f"eval/{target}/{model}/{metric}"))
         rows.append(row)
-    return _table(header, rows)
+    return markdown_table(header, rows)
 
 
 def _n_seeds(sources: Sources) -> str:
@@ -193,7 +204,7 @@ def auc_table(sources: Sources) -> str:
                     + [_ordering_holds(sources, target)])
     header = ["target"] + [f"{s}, committed run" for s in AUC_SOURCES] + [f"{s}, {_n_seeds(sources)}"
                                                                        for s in AUC_SOURCES]
-    return _table([*header, " < ".join(AUC_SOURCES) + " in"], rows)
+    return markdown_table([*header, " < ".join(AUC_SOURCES) + " in"], rows)
 
 
 def _ordering_holds(sources: Sources, target: str) -> str:
@@ -216,7 +227,7 @@ def label_table(sources: Sources) -> str:
             rows.append([name, f"`{section.get('filter')}` t = {section.get('threshold')}",
                          TARGET_LABELS.get(target, target), f"{100 * values['label_density']:.1f} %",
                          _pct(values.get("label_d1_all")), f"{values['label_epe']:.2f} px"])
-    return _table(["round", "labels", "target", "density", "label D1", "label EPE"], rows)
+    return markdown_table(["round", "labels", "target", "density", "label D1", "label EPE"], rows)
 
 
 def _paired(first: Mapping[Any, float], second: Mapping[Any, float]) -> str:
@@ -278,7 +289,8 @@ def comparison_table(sources: Sources) -> str:
         rows.append(["mono AbsRel, `pseudo_label` against `ground_truth`", "the default itself",
                      _spread(figures, "mono/pseudo_label/abs_rel", unit=""),
                      _spread(figures, "mono/ground_truth/abs_rel", unit=""), _paired(*mono)])
-    return _table(["figure", "compared with", "default", "compared", "default − compared, paired per seed"], rows)
+    header = ["figure", "compared with", "default", "compared", "default − compared, paired per seed"]
+    return markdown_table(header, rows)
 
 
 def label_sources_table(sources: Sources) -> str:
@@ -301,7 +313,7 @@ def label_sources_table(sources: Sources) -> str:
                          cell(at_sgbm.get("u_area")), cell(at_sgbm.get("u_pixel")),
                          f"`{section.get('filter')}` t = {section.get('threshold')}: {cell(own.get('round_filter'))}",
                          cell(at_filter.get("sgbm")), cell(at_filter.get("u_area"))])
-    return _table(["round", "target", "SGBM (LRC ≤ 1 px)", "U_area at SGBM's density",
+    return markdown_table(["round", "target", "SGBM (LRC ≤ 1 px)", "U_area at SGBM's density",
                    "U_pixel at SGBM's density", "the round's filter", "SGBM at the filter's density",
                    "U_area at the filter's density"], rows)
 
@@ -317,7 +329,7 @@ def mono_table(sources: Sources) -> str:
         rows.append([f"`{kind}`", f"{values['abs_rel']:.3f}", f"{values['rmse']:.3f}",
                      _spread(figures, f"mono/{kind}/abs_rel", unit=""), _spread(figures, f"mono/{kind}/rmse", unit="")])
     seeds = _n_seeds(sources)
-    return _table(["mono trained on", "AbsRel, committed run", "RMSE (m), committed run", f"AbsRel, {seeds}",
+    return markdown_table(["mono trained on", "AbsRel, committed run", "RMSE (m), committed run", f"AbsRel, {seeds}",
                    f"RMSE (m), {seeds}"], rows)
 
 
@@ -333,7 +345,7 @@ def weights_table(sources: Sources) -> str:
     rows = [[TARGET_LABELS.get(dataset, dataset), str(values["n_pairs"]), _pct(values["d1_all"]),
              _pct(values["bad2"]), _pct(values["bad1"]), f"{values['epe']:.2f} px"]
             for dataset, values in sorted(sources.weights.items(), key=lambda item: _label_order(item[0]))]
-    return _table(["dataset", "pairs", "D1", "bad-2", "bad-1", "EPE"], rows)
+    return markdown_table(["dataset", "pairs", "D1", "bad-2", "bad-1", "EPE"], rows)
 
 
 def _scores(values: Mapping[str, Any]) -> str:
@@ -376,7 +388,7 @@ def camera_table(sources: Sources) -> str:
     header = (f"{camera['pairs']} generated pairs of {camera['rows']}×{camera['columns']}, ground-truth disparities "
               f"{low:g}–{high:g} px, as `middlebury:DIR/mb` and `pairs:DIR/cam`; `{walk['command']}`, "
               f"{walk['threads']} CPU thread(s).\n\n")
-    return header + _table(["step", "result"], rows)
+    return header + markdown_table(["step", "result"], rows)
 
 
 #: every generated block by name
@@ -389,6 +401,8 @@ BLOCKS: dict[str, Callable[[Sources], str]] = {
     "default-label-sources": label_sources_table,
     "weights-metrics": weights_table,
     "camera-walkthrough": camera_table,
+    "campaign-curve": lambda sources: campaign_curve_table(sources.campaign),
+    "train-profile": lambda sources: train_profile_table(sources.train_profile),
 }
 
 
