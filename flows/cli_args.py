@@ -16,6 +16,23 @@ def existing_dir(value: str) -> str:
     return value
 
 
+def dvc_project(value: str) -> str:
+    """A folder holding a ``dvc.yaml`` (``--root`` of the pipeline flow)."""
+    existing_dir(value)
+    if not (Path(value) / "dvc.yaml").is_file():
+        raise argparse.ArgumentTypeError(f"{value}: not a DVC project (no dvc.yaml there)")
+    return value
+
+
+def ingest_root(value: str) -> str:
+    """A project to ingest into (``--root`` of the ingest flow): a folder with a ``dvc.yaml`` or an
+    inbox (``data/inbox``), so a mistyped root never gets a lock file or an ingested folder."""
+    existing_dir(value)
+    if not (Path(value) / "dvc.yaml").is_file() and not (Path(value) / "data" / "inbox").is_dir():
+        raise argparse.ArgumentTypeError(f"{value}: not a project to ingest into (no dvc.yaml and no data/inbox)")
+    return value
+
+
 def existing_file(value: str) -> Path:
     """A file that exists (``--spec``)."""
     if not Path(value).is_file():

@@ -26,7 +26,8 @@ from prefect.events import emit_event
 
 from flows import run_records
 from flows.api_server import api_session
-from flows.cli_args import existing_dir, positive_int
+from flows.cli_args import ingest_root, positive_int
+from flows.cli_errors import check_params, run_with_one_line_errors
 from flows.dvc_stages import run_dvc, stale_stages
 from flows.pipeline import pipeline_flow
 from ucfnet import ingest
@@ -217,7 +218,8 @@ def project_max_pixels(root: Path) -> int:
 def main(argv: list[str] | None = None) -> None:
     """Command line: run the ingest flow once."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--root", type=existing_dir, default=".", help="project root, an existing folder (default: .)")
+    parser.add_argument("--root", type=ingest_root, default=".",
+                        help="project root, a folder with a dvc.yaml or a data/inbox (default: .)")
     parser.add_argument("--inbox", default="data/inbox")
     parser.add_argument("--target", default="data/ingested")
     parser.add_argument("--quarantine", default="data/quarantine")
@@ -227,10 +229,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--max-pixels", type=positive_int, default=None,
                         help="quarantine a pair above this many pixels (default: common.max_pixels of params.yaml)")
     args = parser.parse_args(argv)
-    with api_session():
-        ingest_flow(root=args.root, inbox=args.inbox, target=args.target, quarantine=args.quarantine,
-                    run_pipeline=not args.no_pipeline, track=not args.no_track, push=args.push,
-                    max_pixels=args.max_pixels)
+
+    def run() -> None:
+        check_params(args.root)
+        with api_session():
+            ingest_flow(root=args.root, inbox=args.inbox, target=args.target, quarantine=args.quarantine,
+                        run_pipeline=not args.no_pipeline, track=not args.no_track, push=args.push,
+                        max_pixels=args.max_pixels)
+
+    run_with_one_line_errors("ingest.py", run)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,8 @@ from prefect.cache_policies import NO_CACHE
 from flows import run_records
 from flows.api_server import api_session
 from flows.artifacts import publish_pipeline_artifacts
-from flows.cli_args import existing_dir
+from flows.cli_args import dvc_project
+from flows.cli_errors import check_params, run_with_one_line_errors
 from flows.dvc_stages import SKIPPED_MARK, StageFailedError, run_dvc, stage_order
 
 DEFAULT_METRICS = ("metrics/iterate.json", "metrics/evaluate.json", "metrics/mono.json")
@@ -107,14 +108,19 @@ def pipeline_flow(
 def main(argv: list[str] | None = None) -> None:
     """Command line: run the pipeline flow once."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--root", type=existing_dir, default=".",
-                        help="the DVC project, an existing folder (default: .)")
+    parser.add_argument("--root", type=dvc_project, default=".",
+                        help="the DVC project, a folder with a dvc.yaml (default: .)")
     parser.add_argument("--target", action="append", dest="targets", help="stage to reproduce (repeatable)")
     parser.add_argument("--force", action="append", help="stage to run even if DVC finds it current (repeatable)")
     parser.add_argument("--retries", type=int, default=1, help="retries of a failed stage (default: 1)")
     args = parser.parse_args(argv)
-    with api_session():
-        pipeline_flow(root=args.root, targets=args.targets, force=args.force, retries=args.retries)
+
+    def run() -> None:
+        check_params(args.root)
+        with api_session():
+            pipeline_flow(root=args.root, targets=args.targets, force=args.force, retries=args.retries)
+
+    run_with_one_line_errors("pipeline.py", run)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -29,9 +28,10 @@ from prefect_dask import DaskTaskRunner
 
 from flows.api_server import api_session
 from flows.cli_args import dataset_spec, existing_file, positive_int
+from flows.cli_errors import run_with_one_line_errors
 from ucfnet.data.pairs import StereoPair
 from ucfnet.data.specs import parse_spec, resolve_dataset
-from ucfnet.errors import ConfigError, DatasetError, UCFNetError
+from ucfnet.errors import ConfigError, DatasetError
 from ucfnet.inference.predictor import predict_pairs
 from ucfnet.inference.store import PREDICTION_SCHEMA, PREDICTIONS_TABLE
 from ucfnet.io.atomic import atomic_directory
@@ -158,15 +158,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--dask-address", default=None, help=f"scheduler address (default: ${ADDRESS_ENV})")
     parser.add_argument("--device", default="auto")
     args = parser.parse_args(argv)
-    try:
+
+    def run() -> None:
         _resolve_pairs(Path("."), args.dataset, Path("data"))  # a wrong dataset fails before any server starts
         with api_session():
             predict_shards_flow(checkpoint=str(args.checkpoint), dataset=args.dataset, out_dir=args.out_dir,
                                 shard_size=args.shard_size, n_workers=args.workers,
                                 dask_address=args.dask_address, device=args.device)
-    except UCFNetError as error:  # the flow run is marked failed; the command line ends on one line
-        print(f"error: {error}", file=sys.stderr)
-        raise SystemExit(2) from None
+
+    run_with_one_line_errors("predict_shards.py", run)
 
 
 if __name__ == "__main__":

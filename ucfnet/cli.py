@@ -377,12 +377,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"ucfnet {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:  # a file-system fault the checks above could not foresee (a full disk, say)
-        print(f"ucfnet {args.command}: error: {_os_error_line(exc)}", file=sys.stderr)
+        print(f"ucfnet {args.command}: error: {os_error_line(exc)}", file=sys.stderr)
         return 2
     return 0
 
 
-def _os_error_line(exc: OSError) -> str:
+def os_error_line(exc: OSError) -> str:
     """``PATH: reason`` of a file-system error, on one line."""
     reason = exc.strerror or str(exc)
     return f"{exc.filename}: {reason}" if exc.filename else reason

@@ -87,6 +87,6 @@ def test_a_folder_without_pairs_is_one_error_line_before_any_server(tmp_path: Pa
         main(["--checkpoint", "model.pt", "--dataset", "pairs:empty", "--workers", "1"])
     assert ended.value.code == 2
     err = capsys.readouterr().err
-    assert err == ("error: dataset 'pairs:empty': folder empty is empty"
+    assert err == ("predict_shards.py: error: dataset 'pairs:empty': folder empty is empty"
                    " (expected left/ and right/ folders of images matched by file name)\n"), err
     assert not (tmp_path / "runs").exists()

@@ -1,0 +1,40 @@
+"""How the flows' command lines end on a fault: one line on stderr and exit code 2, no traceback.
+
+A user's error (a params typo, a folder that cannot be written, a stage or DVC refusing) reaches
+the command line as a :class:`~ucfnet.errors.UCFNetError` or an ``OSError``; the flow run itself
+is already marked failed in Prefect with its full record. What the person at the terminal needs
+is the reason, once.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from ucfnet.cli import os_error_line
+from ucfnet.errors import UCFNetError
+
+
+def run_with_one_line_errors(program: str, run: Callable[[], object]) -> None:
+    """Run ``run``; a :class:`UCFNetError` or ``OSError`` becomes ``PROGRAM: error: REASON`` and exit 2.
+
+    A multi-line reason (a failed stage's last output lines) keeps its lines: they are the reason.
+    """
+    try:
+        run()
+    except UCFNetError as error:
+        print(f"{program}: error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except OSError as error:
+        print(f"{program}: error: {os_error_line(error)}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def check_params(root: str) -> None:
+    """Validate ``root/params.yaml`` (when there is one) before any server starts: a typo is one line."""
+    from ucfnet.config import load_params
+
+    path = Path(root) / "params.yaml"
+    if path.is_file():
+        load_params(path)
