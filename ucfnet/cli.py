@@ -116,9 +116,11 @@ def _evaluate(args: argparse.Namespace) -> None:
 def _campaign(args: argparse.Namespace) -> None:
     import torch
 
+    from ucfnet.runtime.allocator import keep_freed_memory
     from ucfnet.runtime.devices import resolve_device
     from ucfnet.training.campaign import export_ema, prepare_eval_data, read_config, run_piece, zero_shot_evaluator
 
+    keep_freed_memory()  # as every stage does: no page faults re-zeroing each step's volumes
     if args.threads:
         torch.set_num_threads(args.threads)
     device = resolve_device(args.device)
@@ -133,7 +135,7 @@ def _campaign(args: argparse.Namespace) -> None:
         sets = prepare_eval_data(args.data_root, eval_sets)
         evaluator = zero_shot_evaluator(sets, args.data_root, device)
     state = run_piece(args.dir, Path("."), budget_s=args.hours * 3600, checkpoint_s=args.checkpoint_minutes * 60,
-                      device=device, evaluator=evaluator, max_steps=args.max_steps)
+                      device=device, evaluator=evaluator, max_steps=args.max_steps, workers=args.workers)
     print(f"campaign {args.dir}: step {state.step}, piece {state.pieces}, {state.wall_s / 3600:.2f} h in all")
 
 
@@ -357,6 +359,8 @@ def build_parser() -> argparse.ArgumentParser:
     campaign.add_argument("--max-steps", type=_positive_int, default=None, help="stop after this many steps")
     campaign.add_argument("--device", default="cpu", help="cpu or cuda (a GPU burst; default: cpu)")
     campaign.add_argument("--threads", type=int, default=1, help="torch threads (default: 1; 0 leaves torch's)")
+    campaign.add_argument("--workers", type=int, default=0,
+                          help="data-loader processes rendering the samples (a GPU burst; default: 0, in-process)")
     campaign.add_argument("--data-root", type=Path, default=Path("runs/campaign-data"),
                           help="where the evaluation sets are generated (default: runs/campaign-data)")
     campaign.add_argument("--no-eval", action="store_true", help="log no zero-shot metrics (a dry run)")

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from ucfnet.data.campaign_augment import rescale_pair
-from ucfnet.data.campaign_stream import CampaignStream
+from ucfnet.data.campaign_stream import CampaignStream, step_batches
 from ucfnet.errors import ConfigError
 from ucfnet.io.checkpoints import load_checkpoint, save_checkpoint
 from ucfnet.models import UCFNet
@@ -96,3 +96,24 @@ def test_the_exported_ema_is_a_plain_checkpoint_of_the_average(start: Path) -> N
         assert torch.equal(exported.stereo.state_dict()[key], value), key
     assert exported.meta["step"] == 3
     assert json.loads((start / "c" / "config.json").read_text())["total_steps"] == 6
+
+
+def test_worker_processes_render_the_same_batches_in_the_same_order() -> None:
+    stream = CampaignStream((32, 64), 32.0, seed=5)
+    here = list(step_batches(stream, 3, 7, 2))
+    there = list(step_batches(stream, 3, 7, 2, workers=2))
+    assert len(here) == len(there) == 4
+    for mine, theirs in zip(here, there, strict=True):
+        for key in ("left", "right", "disparity"):
+            assert torch.equal(mine[key], theirs[key])
+
+
+def test_a_piece_killed_between_its_two_writes_resumes_from_a_consistent_state(start: Path) -> None:
+    folder = start / "c"
+    run_piece(folder, start, budget_s=1e9, config=_config(), max_steps=2, progress=False)
+    (folder / "optimizer.pt").rename(folder / "optimizer.next.pt")  # as if killed before the rename
+    state = run_piece(folder, start, budget_s=1e9, max_steps=1, progress=False)
+    assert state.step == 3 and (folder / "optimizer.pt").is_file() and not (folder / "optimizer.next.pt").exists()
+    (folder / "optimizer.pt").unlink()
+    with pytest.raises(ConfigError, match=r"no optimizer\.pt of step 3"):
+        run_piece(folder, start, budget_s=1e9, max_steps=1, progress=False)

@@ -15,10 +15,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+from torch.utils.data import DataLoader, Dataset
 
 from ucfnet.data.campaign_augment import GeneralisingAugment, generalising_augment, rescale_pair, scale_factors
 from ucfnet.data.synthetic import STYLES, DomainStyle, SyntheticScene, _nonoccluded, _photometric, _render_view, \
@@ -91,3 +93,26 @@ class CampaignStream:
         """Samples ``first … first + size − 1`` stacked into a batch."""
         items = [self.sample(first + k) for k in range(size)]
         return {key: torch.stack([item[key] for item in items]) for key in items[0]}
+
+
+class _StepBatches(Dataset):
+    """Item ``k``: the batch of step ``first + k``."""
+
+    def __init__(self, stream: CampaignStream, first: int, last: int, batch_size: int) -> None:
+        self.stream, self.first, self.last, self.batch_size = stream, first, last, batch_size
+
+    def __len__(self) -> int:
+        return max(0, self.last - self.first)
+
+    def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
+        return self.stream.batch((self.first + k) * self.batch_size, self.batch_size)
+
+
+def step_batches(stream: CampaignStream, first: int, last: int, batch_size: int,
+                 workers: int = 0) -> Iterable[dict[str, torch.Tensor]]:
+    """The batches of steps ``first … last − 1``, in order, rendered here or by ``workers`` processes."""
+    dataset = _StepBatches(stream, first, last, batch_size)
+    if workers <= 0:
+        return (dataset[k] for k in range(len(dataset)))
+    return DataLoader(dataset, batch_size=None, shuffle=False, num_workers=workers, prefetch_factor=4,
+                      pin_memory=torch.cuda.is_available())

@@ -35,7 +35,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from ucfnet.data.campaign_stream import CampaignStream
+from ucfnet.data.campaign_stream import CampaignStream, step_batches
 from ucfnet.errors import ConfigError
 from ucfnet.io.atomic import atomic_path
 from ucfnet.io.checkpoints import load_checkpoint, save_checkpoint
@@ -44,6 +44,10 @@ from ucfnet.training.stereo import stage_loss
 log = logging.getLogger("ucfnet.training.campaign")
 
 STATE_FILE = "state.pt"
+#: the AdamW state, a file of its own so that each stays under the GPU burst's 16 MiB a file;
+#: written as OPTIMIZER_NEXT first, renamed once ``state.pt`` of the same step is in place
+OPTIMIZER_FILE = "optimizer.pt"
+OPTIMIZER_NEXT = "optimizer.next.pt"
 CONFIG_FILE = "config.json"
 LOG_FILE = "log.jsonl"
 
@@ -129,13 +133,14 @@ class Ema:
 
     @torch.no_grad()
     def update(self, model: nn.Module) -> None:
-        """Move the average toward ``model``'s current state."""
-        for key, value in model.state_dict().items():
-            mine = self.state[key]
-            if value.dtype.is_floating_point:
-                mine.lerp_(value.detach(), 1.0 - self.decay)
-            else:
-                mine.copy_(value)
+        """Move the average toward ``model``'s current state (integer buffers are copied)."""
+        current = model.state_dict()
+        floats = [key for key, value in current.items() if value.dtype.is_floating_point]
+        torch._foreach_lerp_([self.state[key] for key in floats], [current[key].detach() for key in floats],
+                             1.0 - self.decay)
+        for key, value in current.items():
+            if not value.dtype.is_floating_point:
+                self.state[key].copy_(value)
 
 
 @dataclass
@@ -192,7 +197,8 @@ def start_or_resume(folder: Path, root: Path, config: CampaignConfig | None = No
         ema = Ema(model, config.ema_decay)
         ema.state = {k: v.to(device) for k, v in training["ema"].items()}
         optimizer = _optimizer(model, config)
-        optimizer.load_state_dict(training["optimizer"])
+        optimizer.load_state_dict(training["optimizer"] if "optimizer" in training
+                                  else _optimizer_state(folder, int(training["step"])))
         if "torch_rng" in training:
             torch.set_rng_state(training["torch_rng"])
         state = CampaignState(model, ema, optimizer, int(training["step"]), float(training["wall_s"]),
@@ -205,16 +211,32 @@ def start_or_resume(folder: Path, root: Path, config: CampaignConfig | None = No
     return config, state
 
 
+def _optimizer_state(folder: Path, step: int) -> dict[str, Any]:
+    """The AdamW state saved with ``state.pt``'s ``step`` (a piece killed between the two writes
+    left it as :data:`OPTIMIZER_NEXT`)."""
+    for name in (OPTIMIZER_NEXT, OPTIMIZER_FILE):
+        path = folder / name
+        if path.is_file():
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+            if int(payload["step"]) == step:
+                return payload["optimizer"]
+    raise ConfigError(f"{folder}: no {OPTIMIZER_FILE} of step {step}, the step of {STATE_FILE}; "
+                      "the campaign's state is incomplete (restore the folder from git)")
+
+
 def save_state(folder: Path, config: CampaignConfig, state: CampaignState) -> None:
-    """Write ``state.pt`` atomically (the previous one stays until the new one is complete)."""
+    """Write the optimizer's state, then ``state.pt``, each atomically: a piece killed at any point
+    leaves a state that resumes (the previous one, or the new one)."""
+    with atomic_path(folder / OPTIMIZER_NEXT) as tmp, open(tmp, "wb") as handle:
+        torch.save({"step": state.step, "optimizer": state.optimizer.state_dict()}, handle)
     training = {
         "step": state.step, "wall_s": state.wall_s, "pieces": state.pieces,
-        "optimizer": state.optimizer.state_dict(),
         "ema": {k: v.detach().cpu() for k, v in state.ema.state.items()},
         "torch_rng": torch.get_rng_state(),
     }
     save_checkpoint(folder / STATE_FILE, stereo=state.model,
                     meta={"stage": "campaign", "step": state.step, "config": config.to_json()}, training=training)
+    os.replace(folder / OPTIMIZER_NEXT, folder / OPTIMIZER_FILE)
 
 
 def ema_model(state: CampaignState) -> nn.Module:
@@ -254,9 +276,12 @@ def read_log(folder: Path) -> list[dict[str, Any]]:
 def run_piece(folder: Path, root: Path, *, budget_s: float, checkpoint_s: float = 1200.0,
               device: torch.device | str = "cpu", evaluator: Evaluator | None = None,
               max_steps: int | None = None, config: CampaignConfig | None = None,
-              progress: bool = True) -> CampaignState:
+              progress: bool = True, workers: int = 0) -> CampaignState:
     """Train one piece of the campaign: until ``budget_s`` seconds pass, ``max_steps`` steps are
-    done, or the campaign ends; checkpoint (state, log line) every ``checkpoint_s`` seconds and at the end."""
+    done, or the campaign ends; checkpoint (state, log line) every ``checkpoint_s`` seconds and at the end.
+
+    ``workers`` > 0 renders the samples in that many data-loader processes (a GPU burst, where
+    the rendering would otherwise be the step); the batches are the same either way."""
     config, state = start_or_resume(folder, root, config, device)
     state.pieces += 1
     stream = CampaignStream(tuple(config.crop), float(state.model.config["max_disp"]), config.seed)
@@ -288,11 +313,12 @@ def run_piece(folder: Path, root: Path, *, budget_s: float, checkpoint_s: float 
     if state.step == 0 and not read_log(folder):
         checkpoint()  # the starting network's zero-shot metrics: the learning curve's first point
     bar = _progress(config.total_steps, state.step, progress)
-    while state.step < config.total_steps:
-        if time.monotonic() - started >= budget_s or (max_steps is not None and state.step - first_step >= max_steps):
+    last = config.total_steps if max_steps is None else min(config.total_steps, first_step + max_steps)
+    batches = step_batches(stream, first_step, last, config.batch_size, workers)
+    for batch in batches:
+        if time.monotonic() - started >= budget_s:
             break
-        batch = {k: v.to(device) for k, v in stream.batch(state.step * config.batch_size,
-                                                           config.batch_size).items()}
+        batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
         for group in state.optimizer.param_groups:
             group["lr"] = lr_at(state.step, config)
         loss, terms = loss_fn(state.model, batch)
