@@ -29,7 +29,8 @@ What a command is checked for (nothing here trains, predicts or starts a server)
   ones an earlier step writes (``runs/iterate/model.pt``). ``python -m pytest`` / ``pytest``: the
   test paths exist.
 * ``bash scripts/ucfnet-env.sh VERB …``: the script exists, its ``case`` handles VERB, and the rest
-  is checked as ``dvc repro …`` (``repro``) or ``pytest …`` (``test``).
+  is checked as ``dvc repro …`` (``repro``) or ``pytest …`` (``test``). ``bash
+  scripts/campaign_gpu_burst.sh [FLAG]``: FLAG is one the script tests its first argument for.
 * ``prefect …`` (cyclopts) and ``dask …`` (click): the CLI's parser resolves the command and its
   options. ``torchrun … -m MODULE``: torch's ``torchrun`` parser, and the module exists.
   ``pip install -e ".[EXTRA]"``: the extra is in ``pyproject.toml``.
@@ -523,6 +524,11 @@ def ucfnet_env_verbs(script: Path) -> set[str]:
 def check_bash(command: Command, tmp_path: Path) -> None:
     script, *rest = command.argv[1:]
     assert (ROOT / script).is_file(), f"{command.where}: no script {script}"
+    if script == "scripts/campaign_gpu_burst.sh":
+        flags = set(re.findall(r'"\$\{1:-\}" = "(--[\w-]+)"', (ROOT / script).read_text(encoding="utf-8")))
+        assert len(rest) <= 1 and set(rest) <= flags, \
+            f"{command.where}: {script} takes one of {sorted(flags)}, not {rest}"
+        return
     if script != "scripts/ucfnet-env.sh":
         fail(f"{command.where}: no check for `bash {script}` (add one here, or mark the block illustrative)")
     verbs = ucfnet_env_verbs(ROOT / script)
@@ -664,6 +670,7 @@ WRONG = [
     ("python benchmarks/forward.py --run 5", "unrecognized arguments: --run"),
     ("python -m flows.no_such_flow", "no module"),
     ("bash scripts/ucfnet-env.sh reproduce", "handles"),
+    ("bash scripts/campaign_gpu_burst.sh --wheel", "takes one of"),
     ("bash scripts/ucfnet-env.sh test tests/no_such_test.py", "no test path"),
     ("prefect flow-run ls --flow-nam ucfnet-pipeline", "Unknown option"),
     ("dask worker tcp://HOST:8786 --nthread 1", "No such option"),
