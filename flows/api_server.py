@@ -28,6 +28,7 @@ from typing import Any
 import httpx
 from prefect.settings import PREFECT_API_URL, temporary_settings
 
+from flows.api_watch import watching
 from flows.run_records import crash_orphans
 from ucfnet.runtime.lifetime import watch_parent
 
@@ -113,20 +114,33 @@ def api_session() -> Iterator[str]:
     """The Prefect API for this process's flow runs: ``PREFECT_API_URL`` when it is set, else a
     guarded temporary server (see the module docstring) that stops only after this process's
     events and logs reached it. On a temporary server, runs left RUNNING by a killed flow process
-    are first marked crashed (:func:`flows.run_records.crash_orphans`). Yields the API URL."""
+    are first marked crashed (:func:`flows.run_records.crash_orphans`), on a configured server too, and
+the API is watched (:mod:`flows.api_watch`) so that a lost server ends the command line in one
+line. Yields the API URL."""
     configured = PREFECT_API_URL.value()
     if configured:
-        yield configured
+        _mark_orphans()
+        with watching(configured):
+            yield configured
         return
     with guarded_server() as (api_url, _pid), temporary_settings(updates={PREFECT_API_URL: api_url}):
         os.environ["PREFECT_API_URL"] = api_url
         try:
-            for name in crash_orphans():
-                log.warning("flow run %s was left RUNNING by a killed process: marked crashed", name)
-            yield api_url
+            _mark_orphans()
+            with watching(api_url):
+                yield api_url
         finally:
             flush_to_api()
             os.environ.pop("PREFECT_API_URL", None)
+
+
+def _mark_orphans() -> None:
+    """Mark crashed the runs that killed (or API-less) processes of this host left RUNNING."""
+    try:
+        for name in crash_orphans():
+            log.warning("flow run %s was left RUNNING by a process that is gone: marked crashed", name)
+    except httpx.HTTPError as error:
+        log.warning("could not look for flow runs left RUNNING: %s", error)
 
 
 def _backlog() -> int:

@@ -19,6 +19,7 @@ from prefect.cache_policies import NO_CACHE
 
 from flows import run_records
 from flows.api_server import api_session
+from flows.api_watch import end_if_lost
 from flows.artifacts import publish_pipeline_artifacts
 from flows.cli_args import dvc_project
 from flows.cli_errors import check_params, run_with_one_line_errors
@@ -50,6 +51,10 @@ def publish_artifacts(root: str, stage_runs: list[dict[str, Any]], metrics_files
                       report_images: list[str]) -> list[str]:
     """Stage table, metrics tables and report images as artifacts of this run."""
     return publish_pipeline_artifacts(Path(root), stage_runs, metrics_files, report_images)
+
+
+def _finished(runs: list[dict[str, Any]]) -> list[str]:
+    return [run["stage"] for run in runs if run["status"] in ("ran", "cached", "forced")]
 
 
 @flow(name="ucfnet-pipeline")
@@ -86,7 +91,8 @@ def pipeline_flow(
     logger.info("DVC stage order: %s", " → ".join(order))
     runs: list[dict[str, Any]] = []
     failure: BaseException | None = None
-    for stage in order:
+    for index, stage in enumerate(order):
+        end_if_lost("pipeline.py", _finished(runs), order[index:], root)
         if failure is not None:
             runs.append({"stage": stage, "status": "not run", "seconds": 0.0})
             continue
@@ -98,6 +104,7 @@ def pipeline_flow(
         else:
             failure = state.result(raise_on_failure=False)
             runs.append({"stage": stage, "status": "failed", "seconds": 0.0})
+    end_if_lost("pipeline.py", _finished(runs), [], root)
     publish_artifacts(root, runs, list(DEFAULT_METRICS if metrics_files is None else metrics_files),
                       list(DEFAULT_IMAGES if report_images is None else report_images))
     if failure is not None:
