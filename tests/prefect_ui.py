@@ -39,7 +39,7 @@ def require_browser() -> None:
     if shutil.which(CHROMIUM) is None:
         missing.append(f"Chromium at {CHROMIUM} (apt-get install chromium)")
     if importlib.util.find_spec("playwright") is None:
-        missing.append("playwright (pip install -e '.[ui-test]')")
+        missing.append("playwright (pip install -e '.[dev]')")
     if missing:
         message = "browser test needs " + " and ".join(missing)
         if os.environ.get(REQUIRE_ENV):
