@@ -4,6 +4,11 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -117,3 +122,23 @@ def test_a_piece_killed_between_its_two_writes_resumes_from_a_consistent_state(s
     (folder / "optimizer.pt").unlink()
     with pytest.raises(ConfigError, match=r"no optimizer\.pt of step 3"):
         run_piece(folder, start, budget_s=1e9, max_steps=1, progress=False)
+
+
+def test_sigterm_ends_a_piece_with_a_checkpoint_of_its_last_step(start: Path) -> None:
+    folder = start / "c"
+    folder.mkdir()
+    (folder / "config.json").write_text(json.dumps(_config(total_steps=10_000).to_json()))
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    piece = subprocess.Popen([sys.executable, "-m", "ucfnet.cli", "campaign", "--dir", str(folder), "--no-eval"],
+                             cwd=start, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (folder / "log.jsonl").exists():
+        assert piece.poll() is None and time.monotonic() < deadline, piece.communicate()
+        time.sleep(0.2)
+    time.sleep(3)
+    piece.send_signal(signal.SIGTERM)
+    out, err = piece.communicate(timeout=120)
+    assert piece.returncode == 0, err
+    last = read_log(folder)[-1]
+    assert last["step"] > 0 and f"step {last['step']}, piece 1" in out
+    assert torch.load(folder / "state.pt", weights_only=True)["training"]["step"] == last["step"]

@@ -20,14 +20,17 @@ Gradients are clipped by their global norm. The EMA of the weights is what ships
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
 import os
 import platform
+import signal
 import socket
+import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -278,7 +281,8 @@ def run_piece(folder: Path, root: Path, *, budget_s: float, checkpoint_s: float 
               max_steps: int | None = None, config: CampaignConfig | None = None,
               progress: bool = True, workers: int = 0) -> CampaignState:
     """Train one piece of the campaign: until ``budget_s`` seconds pass, ``max_steps`` steps are
-    done, or the campaign ends; checkpoint (state, log line) every ``checkpoint_s`` seconds and at the end.
+    done, SIGTERM arrives, or the campaign ends; checkpoint (state, log line) every ``checkpoint_s``
+    seconds and at the end.
 
     ``workers`` > 0 renders the samples in that many data-loader processes (a GPU burst, where
     the rendering would otherwise be the step); the batches are the same either way."""
@@ -312,35 +316,51 @@ def run_piece(folder: Path, root: Path, *, budget_s: float, checkpoint_s: float 
 
     if state.step == 0 and not read_log(folder):
         checkpoint()  # the starting network's zero-shot metrics: the learning curve's first point
-    bar = _progress(config.total_steps, state.step, progress)
-    last = config.total_steps if max_steps is None else min(config.total_steps, first_step + max_steps)
-    batches = step_batches(stream, first_step, last, config.batch_size, workers)
-    for batch in batches:
-        if time.monotonic() - started >= budget_s:
-            break
-        batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
-        for group in state.optimizer.param_groups:
-            group["lr"] = lr_at(state.step, config)
-        loss, terms = loss_fn(state.model, batch)
-        state.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(state.model.parameters(), config.clip_norm)
-        state.optimizer.step()
-        state.ema.update(state.model)
-        state.step += 1
-        losses.append(float(loss.detach()))
-        for name, value in terms.items():
-            parts.setdefault(name, []).append(float(value))
+    with _sigterm_stops() as stop:
+        bar = _progress(config.total_steps, state.step, progress)
+        last = config.total_steps if max_steps is None else min(config.total_steps, first_step + max_steps)
+        batches = step_batches(stream, first_step, last, config.batch_size, workers)
+        for batch in batches:
+            if time.monotonic() - started >= budget_s or stop.is_set():
+                break
+            batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+            for group in state.optimizer.param_groups:
+                group["lr"] = lr_at(state.step, config)
+            loss, terms = loss_fn(state.model, batch)
+            state.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(state.model.parameters(), config.clip_norm)
+            state.optimizer.step()
+            state.ema.update(state.model)
+            state.step += 1
+            losses.append(float(loss.detach()))
+            for name, value in terms.items():
+                parts.setdefault(name, []).append(float(value))
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{losses[-1]:.3f}")
+            if time.monotonic() - last_checkpoint >= checkpoint_s:
+                checkpoint()
+                last_checkpoint = time.monotonic()
         if bar is not None:
-            bar.update(1)
-            bar.set_postfix(loss=f"{losses[-1]:.3f}")
-        if time.monotonic() - last_checkpoint >= checkpoint_s:
-            checkpoint()
-            last_checkpoint = time.monotonic()
-    if bar is not None:
-        bar.close()
+            bar.close()
     checkpoint()
     return state
+
+
+@contextlib.contextmanager
+def _sigterm_stops() -> Iterator[threading.Event]:
+    """An event that SIGTERM sets while the block runs (in the main thread; the previous handler is
+    put back after): the piece then checkpoints and ends, losing no step since the last checkpoint."""
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    previous = signal.signal(signal.SIGTERM, lambda _signum, _frame: stop.set())
+    try:
+        yield stop
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _progress(total: int, done: int, enabled: bool) -> Any:
