@@ -22,7 +22,7 @@ from ucfnet.ingest import ingest_inbox
 OLD = time.time() - 7200  # older than the orphan grace period
 
 
-def _png(path: Path, seed: int, hw: tuple[int, int] = (6, 8)) -> Path:
+def _png(path: Path, seed: int, hw: tuple[int, int] = (32, 40)) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     image = np.random.default_rng(seed).integers(0, 255, (*hw, 3), dtype=np.uint8)
     assert cv2.imwrite(str(path), image)
@@ -30,7 +30,7 @@ def _png(path: Path, seed: int, hw: tuple[int, int] = (6, 8)) -> Path:
     return path
 
 
-def _pair(inbox: Path, name: str, seed: int, right_hw: tuple[int, int] = (6, 8)) -> tuple[Path, Path]:
+def _pair(inbox: Path, name: str, seed: int, right_hw: tuple[int, int] = (32, 40)) -> tuple[Path, Path]:
     return _png(inbox / "left" / name, seed), _png(inbox / "right" / name, seed + 1000, right_hw)
 
 
@@ -70,7 +70,7 @@ def test_accepts_good_and_quarantines_bad(paths: IngestPaths, tmp_path: Path) ->
     (paths.inbox / "left").mkdir(parents=True, exist_ok=True)
     _old(_write(paths.inbox / "left" / "corrupt.png", b"not a png"))
     _png(paths.inbox / "right" / "corrupt.png", 50)
-    _pair(paths.inbox, "mismatch.png", seed=60, right_hw=(6, 9))
+    _pair(paths.inbox, "mismatch.png", seed=60, right_hw=(32, 41))
     # same content as good0 under another name: a duplicate inside the batch
     for side in ("left", "right"):
         _old(_write(paths.inbox / side / "zcopy.png", (paths.inbox / side / "good0.png").read_bytes()))
@@ -92,7 +92,7 @@ def test_accepts_good_and_quarantines_bad(paths: IngestPaths, tmp_path: Path) ->
     assert sorted(r["pair_id"] for r in rows) == sorted(expected.values())
     for row in rows:
         assert row["left"] == f"left/{row['pair_id']}.png" and (paths.target / row["left"]).is_file()
-        assert (paths.target / row["right"]).is_file() and (row["height"], row["width"]) == (6, 8)
+        assert (paths.target / row["right"]).is_file() and (row["height"], row["width"]) == (32, 40)
     reasons = {r["inbox_file"]: r["reason"] for r in ingest.read_quarantined(paths)}
     assert "corrupt" in reasons["left/corrupt.png"] and "left/corrupt.png" in reasons["left/corrupt.png"]
     assert "differs" in reasons["right/mismatch.png"]
@@ -165,7 +165,7 @@ def test_crash_then_rerun_loses_and_duplicates_nothing(
     paths: IngestPaths, monkeypatch: pytest.MonkeyPatch, step: str, calls: int,
 ) -> None:
     expected = _good_inbox(paths, 3)
-    _pair(paths.inbox, "mismatch.png", seed=60, right_hw=(5, 8))
+    _pair(paths.inbox, "mismatch.png", seed=60, right_hw=(31, 40))
     with monkeypatch.context() as patch:
         _crash_after(patch, step, calls)
         with pytest.raises(CrashError):
@@ -224,7 +224,7 @@ def test_a_second_concurrent_ingest_is_refused(paths: IngestPaths) -> None:
 def test_a_pair_over_the_pixel_limit_is_quarantined_with_the_reason(paths: IngestPaths) -> None:
     from ucfnet.io.pixel_limit import DEFAULT_MAX_PIXELS, set_max_pixels
 
-    _good_inbox(paths, 1)  # 6x8 pixels
+    _good_inbox(paths, 1)  # 32x40 pixels
     big = paths.inbox / "left" / "big.png"
     _old(_write(big, cv2.imencode(".png", np.zeros((8000, 8000), np.uint8))[1].tobytes()))  # 64 MP, tiny file
     _old(_write(paths.inbox / "right" / "big.png", big.read_bytes()))
@@ -311,3 +311,17 @@ def test_the_report_gives_each_accepted_pair_its_row_offset(paths: IngestPaths) 
     by_name = {pair.name: pair for pair in report.accepted}
     assert by_name["straight.png"].rectified and by_name["straight.png"].row_offset_px <= 0.5
     assert not by_name["bent.png"].rectified and abs(by_name["bent.png"].row_offset_px - 4) < 1
+
+
+@pytest.mark.parametrize("hw", [(1, 1), (1, 320), (31, 320)])
+def test_a_pair_with_a_side_below_32_px_is_quarantined_and_the_run_reports(paths: IngestPaths,
+                                                                          hw: tuple[int, int]) -> None:
+    _good_inbox(paths, 1)
+    _pair(paths.inbox, "tiny.png", seed=70, right_hw=hw)
+    _png(paths.inbox / "left" / "tiny.png", 71, hw=hw)
+    report = ingest_inbox(paths, min_age_seconds=0)
+    assert [pair.name for pair in report.accepted] == ["good0.png"]
+    reasons = {q.inbox_file: q.reason for q in report.quarantined}
+    assert sorted(reasons) == ["left/tiny.png", "right/tiny.png"]
+    assert all(f"{hw[1]}x{hw[0]} px: a side below 32 px" in reason for reason in reasons.values()), reasons
+    assert not list((paths.target / "left").glob("*tiny*"))

@@ -25,6 +25,7 @@ import contextlib
 import fcntl
 import hashlib
 import json
+import logging
 import os
 import shutil
 import subprocess
@@ -34,6 +35,8 @@ from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, TypeVar
+
+import cv2
 
 from ucfnet.data.formats import read_image
 from ucfnet.data.inbox import (
@@ -53,9 +56,11 @@ from ucfnet.data.inbox import (
 )
 from ucfnet.data.rectification import MAX_ROW_OFFSET_PX, row_alignment
 from ucfnet.data.specs import IMAGE_SUFFIXES
-from ucfnet.errors import DatasetError
+from ucfnet.errors import DatasetError, InputFileError
 from ucfnet.io.atomic import atomic_write_text
 from ucfnet.io.tables import write_rows
+
+log = logging.getLogger("ucfnet.ingest")
 
 JOURNAL_VERSION = 1
 
@@ -252,9 +257,13 @@ def commit_pairs(
 
 def _ingested(paths: IngestPaths, pair: StagedPair) -> IngestedPair:
     left, right = _destination(paths, pair, "left"), _destination(paths, pair, "right")
-    alignment = row_alignment(read_image(left), read_image(right))
+    try:
+        offset = row_alignment(read_image(left), read_image(right)).offset_px
+    except (cv2.error, InputFileError) as error:  # a report's figure: it must not fail a committed batch
+        log.warning("%s: rectification check failed (%s); its row offset is not reported", pair.name, error)
+        offset = None
     return IngestedPair(pair_id=pair.pair_id, name=printable(pair.name), left=left, right=right,
-                        height=pair.height, width=pair.width, row_offset_px=alignment.offset_px)
+                        height=pair.height, width=pair.width, row_offset_px=offset)
 
 
 def recover(paths: IngestPaths, track: Tracker | None = None) -> list[IngestedPair]:

@@ -29,7 +29,7 @@ PY = sys.executable
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _png(path: Path, seed: int, hw: tuple[int, int] = (6, 8)) -> Path:
+def _png(path: Path, seed: int, hw: tuple[int, int] = (32, 40)) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(path), np.random.default_rng(seed).integers(0, 255, (*hw, 3), dtype=np.uint8))
     os.utime(path, (OLD, OLD))
@@ -47,7 +47,7 @@ def _inbox(root: Path) -> dict[str, str]:
     os.utime(inbox / "left" / "corrupt.png", (OLD, OLD))
     _png(inbox / "right" / "corrupt.png", 7)
     _png(inbox / "left" / "wide.png", 8)
-    _png(inbox / "right" / "wide.png", 9, hw=(6, 10))
+    _png(inbox / "right" / "wide.png", 9, hw=(32, 44))
     for side, seed in (("left", 0), ("right", 100)):
         _png(inbox / side / "zz_dup.png", seed)  # the same content as cam0
         _png(inbox / side / "a..b.png", seed + 50)

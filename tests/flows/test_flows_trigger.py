@@ -45,7 +45,7 @@ PIPELINE_SPEC = next(d for d in SPEC["deployments"] if d["name"] == "ucfnet-pipe
 
 def _png(path: Path, seed: int) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), np.random.default_rng(seed).integers(0, 255, (6, 8, 3), dtype=np.uint8))
+    cv2.imwrite(str(path), np.random.default_rng(seed).integers(0, 255, (32, 40, 3), dtype=np.uint8))
     return path
 
 

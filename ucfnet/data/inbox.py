@@ -25,6 +25,9 @@ from ucfnet.data.specs import IMAGE_SUFFIXES
 from ucfnet.errors import InputFileError
 
 SIDES = ("left", "right")
+#: the smallest image side a pair may have: the stereo network's coarsest feature level is 1/32 of
+#: the input (its cost volumes at 1/8, 1/16 and 1/32), so a side below 32 px has no pixel there
+MIN_PAIR_SIDE = 32
 
 INGESTED_SCHEMA = pa.schema([
     pa.field("pair_id", pa.string(), nullable=False),
@@ -278,8 +281,9 @@ def read_ingested_ids(paths: IngestPaths) -> set[str]:
 
 
 def validate_candidates(paths: IngestPaths, candidates: Sequence[Candidate]) -> Validation:
-    """Copy each candidate into staging, check both images decode with equal sizes and that the
-    pair is not already ingested (by content hash); the copies are what gets committed."""
+    """Copy each candidate into staging, check both images decode with equal sizes of at least
+    :data:`MIN_PAIR_SIDE` px a side and that the pair is not already ingested (by content hash); the
+    copies are what gets committed."""
     known = read_ingested_ids(paths)
     paths.staging.mkdir(parents=True, exist_ok=True)
     result = Validation()
@@ -303,7 +307,10 @@ def validate_candidates(paths: IngestPaths, candidates: Sequence[Candidate]) -> 
             for side in SIDES:  # name the inbox file, not the staging copy
                 reason = reason.replace(str(staged[side]), f"{side}/{candidate.name}")
         else:
-            if pair.pair_id in known:
+            if min(pair.height, pair.width) < MIN_PAIR_SIDE:
+                reason = (f"{pair.width}x{pair.height} px: a side below {MIN_PAIR_SIDE} px, smaller than the stereo"
+                          f" network's coarsest level (1/32 of the input); expected at least {MIN_PAIR_SIDE} px a side")
+            elif pair.pair_id in known:
                 reason = f"duplicate of already ingested pair {pair.pair_id} (same image content)"
         if reason is not None:
             shutil.rmtree(slot, ignore_errors=True)
