@@ -75,3 +75,22 @@ def test_asking_for_an_area_map_the_checkpoint_lacks_writes_nothing(tmp_path: Pa
     with pytest.raises(CheckpointError, match="no area network"):
         export_onnx(path, tmp_path / "model.onnx", H, W, with_area=True)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["stereo.pt"]
+
+
+def test_a_size_beyond_the_machines_memory_is_one_error_line_and_writes_nothing(tmp_path: Path, capsys) -> None:
+    path = save_checkpoint(tmp_path / "stereo.pt", stereo=UCFNet(max_disp=MAX_DISP, width=0.125))
+    code = cli_main(["export", "--checkpoint", str(path), "--height", "100000", "--width", "100000",
+                     "--max-pixels", "100000000000", str(tmp_path / "model.onnx")])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "GiB available; export a smaller size" in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["stereo.pt"]
+
+
+def test_the_memory_bound_grows_with_the_pixels_and_is_below_a_real_forward(tmp_path: Path) -> None:
+    from ucfnet.interop.onnx_export import minimum_bytes
+
+    stereo = UCFNet(max_disp=MAX_DISP, width=0.125)
+    small, large = minimum_bytes(stereo, 64, 128), minimum_bytes(stereo, 128, 256)
+    assert 3.9 < large / small < 4.1
+    assert small > 4 * 2 * 3 * 64 * 128  # more than the inputs alone

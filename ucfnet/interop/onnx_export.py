@@ -13,6 +13,7 @@ Needs the ``export`` extra: ``pip install -e ".[export]"`` (onnx, onnxscript, on
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -68,6 +69,28 @@ def _require(module: str) -> None:
         raise ExportError(f"ONNX export needs {module}: pip install -e \".[export]\" ({error})") from error
 
 
+def minimum_bytes(stereo: nn.Module, height: int, width: int) -> int:
+    """A lower bound of the memory a forward at ``height``×``width`` allocates: the two float32
+    input images and the 1/2-scale cascade stage's combined volume (group-wise correlation plus
+    both views' concatenated features, on its hypothesis planes), the largest tensor of the pass."""
+    stage = stereo.stage1
+    channels = stage.groups + 2 * stereo.features.plan[1].concat_channels
+    volume = channels * stage.planes * math.ceil(height / 2) * math.ceil(width / 2)
+    return 4 * (2 * 3 * height * width + volume)
+
+
+def available_memory_bytes() -> int | None:
+    """The memory the OS reports available (``MemAvailable``), or None where it cannot say."""
+    try:
+        with open("/proc/meminfo", encoding="utf-8") as handle:
+            for line in handle:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
 def export_onnx(checkpoint_path: str | os.PathLike[str], out_path: str | os.PathLike[str], height: int, width: int,
                 with_area: bool = False) -> ExportResult:
     """Write the checkpoint's network as ONNX to ``out_path`` (atomically: a failed export leaves nothing)."""
@@ -83,6 +106,11 @@ def export_onnx(checkpoint_path: str | os.PathLike[str], out_path: str | os.Path
     checkpoint = load_checkpoint(checkpoint_path, "cpu")
     if checkpoint.stereo is None:
         raise CheckpointError(f"checkpoint {checkpoint_path}: it holds no stereo network to export")
+    needed, available = minimum_bytes(checkpoint.stereo, height, width), available_memory_bytes()
+    if available is not None and needed > available:
+        raise ExportError(f"--height {height} --width {width}: tracing the network needs at least"
+                          f" {needed / 2**30:.1f} GiB (its two inputs and the 1/2-scale cascade volume) and this"
+                          f" machine has {available / 2**30:.1f} GiB available; export a smaller size")
     if with_area and checkpoint.area is None:
         raise CheckpointError(f"checkpoint {checkpoint_path}: it holds no area network (export without --area)")
     outputs = ("disparity", "sigma", "area") if with_area else ("disparity", "sigma")
