@@ -179,3 +179,29 @@ def test_a_directory_given_as_an_image_is_named_a_directory(checkpoint: Path, tm
                  str(tmp_path / "scene" / "im1.png"), "--out", str(tmp_path / "out"), "--device", "cpu"])
     assert code == 2
     _one_error_line(capsys, "scene: is a directory")
+
+
+@pytest.mark.parametrize(("scale", "expected"), [
+    ("0.5", "would be 35x18 px, below the network's smallest input of 32 px a side; the smallest scale for it is"
+            " 0.8649"),
+    ("1e-300", "would be 1x1 px, below the network's smallest input of 32 px a side"),
+])
+def test_a_scale_that_shrinks_the_image_below_the_network_is_one_line(checkpoint: Path, tmp_path: Path, capsys,
+                                                                      scale: str, expected: str) -> None:
+    _scene(tmp_path / "scene")
+    out = tmp_path / "out"
+    code = main(["infer", "--checkpoint", str(checkpoint), str(tmp_path / "scene" / "im0.png"),
+                 str(tmp_path / "scene" / "im1.png"), "--out", str(out), "--scale", scale, "--device", "cpu"])
+    assert code == 2
+    _one_error_line(capsys, f"--scale {float(scale):g}: the 70x37 image", expected)
+    assert not out.exists()
+
+
+def test_a_dataset_scale_below_the_network_is_one_line_for_infer_and_evaluate(checkpoint: Path, tmp_path: Path,
+                                                                              capsys) -> None:
+    _scene(tmp_path / "mb" / "scene")
+    spec = f"middlebury:{tmp_path / 'mb'}?scale=0.0001"
+    for argv in (["infer", "--dataset", spec, "--out", str(tmp_path / "out")], ["evaluate", "--dataset", spec]):
+        assert main([argv[0], "--checkpoint", str(checkpoint), *argv[1:], "--device", "cpu"]) == 2
+        _one_error_line(capsys, f"{spec}: the 70x37 image", "the smallest scale for it is 0.8649")
+    assert not (tmp_path / "out").exists()

@@ -6,12 +6,17 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import math
 import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ucfnet.errors import DatasetError, InputFileError, UCFNetError
+
+if TYPE_CHECKING:
+    from ucfnet.data.pairs import StereoPair
 
 
 def _runtime(args: argparse.Namespace) -> None:
@@ -60,11 +65,13 @@ def _infer(args: argparse.Namespace) -> None:
     from ucfnet.pseudo_labels.target_checks import check_disparity_range
     from ucfnet.runtime.devices import resolve_device
 
+    pair = dataclasses.replace(make_pair(args.left, args.right, dataset="pair", domain=TARGET_DOMAIN,
+                                         split="unlabelled"), scale=args.scale)
+    check_scale_fits([pair], f"--scale {args.scale:g}")
     device = resolve_device(args.device)
     checkpoint = load_checkpoint(args.checkpoint, device)
     if not args.no_range_check:
-        pair = make_pair(args.left, args.right, dataset="pair", domain=TARGET_DOMAIN, split="unlabelled")
-        check_disparity_range(f"{args.left} {args.right}", [dataclasses.replace(pair, scale=args.scale)],
+        check_disparity_range(f"{args.left} {args.right}", [pair],
                               float(checkpoint.stereo.config["max_disp"]),
                               remedy=lambda fit: f"--scale {fit:g}")
     written = infer_to_directory(args.checkpoint, args.left, args.right, args.out, device=device,
@@ -73,9 +80,36 @@ def _infer(args: argparse.Namespace) -> None:
         print(f"{name:>18}: {path}")
 
 
+def check_scale_fits(pairs: Sequence[StereoPair], what: str) -> None:
+    """Refuse a scale at which a pair's image would fall below the network's smallest input
+    (:data:`~ucfnet.data.inbox.MIN_PAIR_SIDE` px a side), in one line naming the smallest scale
+    that fits that image."""
+    from ucfnet.data.inbox import MIN_PAIR_SIDE
+
+    for pair in pairs:
+        side = min(pair.height, pair.width)
+        if side * pair.scale >= MIN_PAIR_SIDE:
+            continue
+        seen = f"{max(1, round(pair.width * pair.scale))}x{max(1, round(pair.height * pair.scale))}"
+        fit = (f"the smallest scale for it is {math.ceil(MIN_PAIR_SIDE / side * 1e4) / 1e4:g}"
+               if side >= MIN_PAIR_SIDE else "the image itself is smaller than that")
+        raise InputFileError(f"{what}: the {pair.width}x{pair.height} image {pair.left} would be {seen} px,"
+                             f" below the network's smallest input of {MIN_PAIR_SIDE} px a side; {fit}")
+
+
+def _spec_scale_fits(spec: str, data_root: Path) -> None:
+    """:func:`check_scale_fits` for every pair of a dataset spec that names a ``?scale=``."""
+    from ucfnet.data.specs import resolve_dataset
+    from ucfnet.spec_options import split_options
+
+    if split_options(spec)[1].scale != 1.0:
+        check_scale_fits(resolve_dataset(spec, data_root), spec)
+
+
 def _infer_dataset(args: argparse.Namespace) -> None:
     from ucfnet.inference.folder import infer_folder
 
+    _spec_scale_fits(args.dataset, args.data_root)
     run = infer_folder(args.checkpoint, args.dataset, args.out, args.data_root, device=args.device,
                        check_range=not args.no_range_check)
     print(f"{args.dataset}: {len(run.written)} pairs written, {len(run.skipped)} skipped (already complete)"
@@ -100,6 +134,7 @@ def _evaluate(args: argparse.Namespace) -> None:
     _runtime(args)
     if args.json is not None:
         _output_file(args.json, "--json")
+    _spec_scale_fits(args.dataset, args.data_root)
     result = evaluate_checkpoint(
         args.checkpoint, args.dataset, args.data_root, device=args.device, non_occluded=args.non_occluded,
         exclude_beyond_max_disp=args.exclude_beyond_max_disp, check_range=not args.no_range_check,
