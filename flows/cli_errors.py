@@ -38,3 +38,17 @@ def check_params(root: str) -> None:
     path = Path(root) / "params.yaml"
     if path.is_file():
         load_params(path)
+
+
+def check_writable(folder: Path) -> None:
+    """Refuse a folder this process cannot write in (a read-only checkout), before any server starts:
+    a file is created there and removed at once (permission bits do not say it for root or a
+    read-only mount)."""
+    import tempfile
+
+    try:
+        with tempfile.TemporaryFile(dir=folder, prefix=".ucfnet-write-check-"):
+            pass
+    except OSError as error:
+        raise OSError(error.errno, f"cannot write here ({error.strerror}); the flow writes its records and"
+                                   " outputs in the project", str(folder)) from None

@@ -27,7 +27,7 @@ from prefect.events import emit_event
 from flows import run_records
 from flows.api_server import api_session
 from flows.cli_args import ingest_root, positive_int
-from flows.cli_errors import check_params, run_with_one_line_errors
+from flows.cli_errors import check_params, check_writable, run_with_one_line_errors
 from flows.dvc_stages import run_dvc, stale_stages
 from flows.pipeline import pipeline_flow
 from ucfnet import ingest
@@ -232,6 +232,8 @@ def main(argv: list[str] | None = None) -> None:
 
     def run() -> None:
         check_params(args.root)
+        data = Path(args.root) / "data"
+        check_writable(data if data.is_dir() else Path(args.root))
         with api_session():
             ingest_flow(root=args.root, inbox=args.inbox, target=args.target, quarantine=args.quarantine,
                         run_pipeline=not args.no_pipeline, track=not args.no_track, push=args.push,

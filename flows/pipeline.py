@@ -22,7 +22,7 @@ from flows.api_server import api_session
 from flows.api_watch import end_if_lost
 from flows.artifacts import publish_pipeline_artifacts
 from flows.cli_args import dvc_project
-from flows.cli_errors import check_params, run_with_one_line_errors
+from flows.cli_errors import check_params, check_writable, run_with_one_line_errors
 from flows.dvc_stages import SKIPPED_MARK, StageFailedError, run_dvc, stage_order
 
 DEFAULT_METRICS = ("metrics/iterate.json", "metrics/evaluate.json", "metrics/mono.json")
@@ -124,6 +124,7 @@ def main(argv: list[str] | None = None) -> None:
 
     def run() -> None:
         check_params(args.root)
+        check_writable(Path(args.root))
         with api_session():
             pipeline_flow(root=args.root, targets=args.targets, force=args.force, retries=args.retries)
 

@@ -41,3 +41,20 @@ def test_ingest_refuses_an_empty_folder_and_creates_nothing_there(tmp_path: Path
     line = _ends_in_one_line(capsys, ingest.main, ["--root", str(tmp_path), "--no-pipeline"])
     assert line.endswith(f"{tmp_path}: not a project to ingest into (no dvc.yaml and no data/inbox)"), line
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_read_only_checkout_is_one_line_before_any_server(tmp_path: Path, capsys, monkeypatch) -> None:
+    """As root, permission bits do not stop a write: the check creates a file, so a read-only mount
+    (EROFS) is what it meets; here the file creation is made to fail as on such a mount."""
+    import errno
+    import tempfile
+
+    (tmp_path / "data" / "inbox").mkdir(parents=True)
+
+    def read_only(*args, **kwargs):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(tempfile, "TemporaryFile", read_only)
+    line = _ends_in_one_line(capsys, ingest.main, ["--root", str(tmp_path), "--no-pipeline"])
+    assert line == (f"ingest.py: error: {tmp_path / 'data'}: cannot write here (Read-only file system); the flow"
+                    " writes its records and outputs in the project"), line
