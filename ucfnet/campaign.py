@@ -295,6 +295,7 @@ def run_piece(folder: Path, root: Path, *, budget_s: float, checkpoint_s: float 
     last_checkpoint = started
     wall_at_start = state.wall_s
     first_step = state.step
+    code = code_version()  # the commit this piece runs, read before any later commit moves HEAD
     losses: list[float] = []
     parts: dict[str, list[float]] = {}
 
@@ -304,7 +305,7 @@ def run_piece(folder: Path, root: Path, *, budget_s: float, checkpoint_s: float 
         metrics = evaluator(ema_model(state)) if evaluator is not None else {}
         append_log(folder, {
             "step": state.step, "wall_s": round(state.wall_s, 1), "piece": state.pieces, "machine": machine(),
-            "device": str(device), "code": code_version(), "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "device": str(device), "code": code, "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "lr": lr_at(max(0, state.step - 1), config),
             "loss": round(sum(losses) / len(losses), 4) if losses else None,
             "losses": {k: round(sum(v) / len(v), 4) for k, v in parts.items()},
