@@ -8,6 +8,7 @@ is the reason, once.
 
 from __future__ import annotations
 
+import logging
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -16,11 +17,36 @@ from ucfnet.cli import os_error_line
 from ucfnet.errors import UCFNetError
 
 
+class _NoUserErrorTraceback(logging.Formatter):
+    """A console formatter that leaves out the traceback of a user's error (a :class:`UCFNetError`:
+    its message says it all); the API's copy of the record keeps it."""
+
+    def __init__(self, inner: logging.Formatter) -> None:
+        super().__init__()
+        self.inner = inner
+
+    def format(self, record: logging.LogRecord) -> str:
+        if record.exc_info and isinstance(record.exc_info[1], UCFNetError):
+            record = logging.makeLogRecord({**record.__dict__, "exc_info": None, "exc_text": None})
+        return self.inner.format(record)
+
+
+def quiet_user_error_tracebacks() -> None:
+    """Prefect's console handler prints a failed task's and flow's traceback: not for a user's error."""
+    from prefect.logging.handlers import PrefectConsoleHandler
+
+    for handler in logging.getLogger().handlers:
+        if isinstance(handler, PrefectConsoleHandler) and not isinstance(handler.formatter, _NoUserErrorTraceback):
+            handler.setFormatter(_NoUserErrorTraceback(handler.formatter or logging.Formatter()))
+
+
 def run_with_one_line_errors(program: str, run: Callable[[], object]) -> None:
     """Run ``run``; a :class:`UCFNetError` or ``OSError`` becomes ``PROGRAM: error: REASON`` and exit 2.
 
     A multi-line reason (a failed stage's last output lines) keeps its lines: they are the reason.
+    Prefect's console shows no traceback of a user's error (:func:`quiet_user_error_tracebacks`).
     """
+    quiet_user_error_tracebacks()
     try:
         run()
     except UCFNetError as error:

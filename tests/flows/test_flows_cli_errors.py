@@ -58,3 +58,32 @@ def test_a_read_only_checkout_is_one_line_before_any_server(tmp_path: Path, caps
     line = _ends_in_one_line(capsys, ingest.main, ["--root", str(tmp_path), "--no-pipeline"])
     assert line == (f"ingest.py: error: {tmp_path / 'data'}: cannot write here (Read-only file system); the flow"
                     " writes its records and outputs in the project"), line
+
+
+def test_a_failed_dvc_add_is_the_reason_on_the_last_line_and_no_traceback(tmp_path: Path) -> None:
+    """A project whose DVC cannot add (no git repository): the ingest's own reason ends the command."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    import cv2
+    import numpy as np
+
+    root = tmp_path / "project"
+    for side, seed in (("left", 1), ("right", 2)):
+        path = root / "data" / "inbox" / side / "a.png"
+        path.parent.mkdir(parents=True)
+        cv2.imwrite(str(path), np.random.default_rng(seed).integers(0, 255, (40, 64, 3), dtype=np.uint8))
+        os.utime(path, (time.time() - 7200,) * 2)
+    (root / "dvc.yaml").write_text("stages: {}\n")
+    (root / ".dvc").mkdir()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}
+    env.update(PREFECT_HOME=str(tmp_path / "prefect"), OMP_NUM_THREADS="1", PYTHONPATH=str(REPO))
+    run = subprocess.run([sys.executable, "-m", "flows.ingest", "--root", str(root), "--no-pipeline"], cwd=REPO,
+                         env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 2, run.stderr
+    assert "Traceback" not in run.stderr, run.stderr
+    last = run.stderr.strip().splitlines()[-1]
+    assert last.startswith("ingest.py: error: dvc add data/ingested/left") and "inbox copies are kept" in last, last
+    assert sorted(p.name for p in (root / "data" / "inbox" / "left").iterdir()) == ["a.png"]
