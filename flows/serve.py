@@ -25,7 +25,8 @@ from prefect.events import DeploymentTriggerTypes
 from pydantic import TypeAdapter
 
 from flows.api_server import api_session
-from flows.cli_args import cron, existing_dir, existing_file, non_negative_float, positive_float
+from flows.cli_args import cron, existing_file, ingest_root, non_negative_float, positive_float
+from flows.cli_errors import check_params, run_with_one_line_errors
 
 PREFECT_YAML = Path(__file__).resolve().parents[1] / "prefect.yaml"
 
@@ -40,8 +41,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     when.add_argument("--cron", type=cron, default=None, help="schedule of the scheduled deployment, cron syntax"
                       " (default: prefect.yaml's)")
     when.add_argument("--interval", type=positive_float, default=None, help="schedule: every N seconds instead")
-    parser.add_argument("--root", type=existing_dir, default=None,
-                        help="project root the flows work in, an existing folder (default: prefect.yaml's)")
+    parser.add_argument("--root", type=ingest_root, default=None,
+                        help="project root the flows work in, a folder with a dvc.yaml or a data/inbox"
+                             " (default: prefect.yaml's)")
     parser.add_argument("--no-pipeline", action="store_true", help="ingest only; do not start adaptation rounds"
                         " (neither from the ingest nor by the pipeline's trigger)")
     parser.add_argument("--min-age", type=non_negative_float, default=None,
@@ -101,9 +103,16 @@ def build_deployments(args: argparse.Namespace) -> list[Any]:
 
 def main(argv: list[str] | None = None) -> None:
     """Serve until interrupted (Ctrl-C pauses the schedule)."""
-    deployments = build_deployments(parse_args(argv))
-    with api_session():
-        serve(*deployments)
+    args = parse_args(argv)
+
+    def run() -> None:
+        if args.root is not None:
+            check_params(args.root)
+        deployments = build_deployments(args)
+        with api_session():
+            serve(*deployments)
+
+    run_with_one_line_errors("serve.py", run)
 
 
 if __name__ == "__main__":

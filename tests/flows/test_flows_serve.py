@@ -55,7 +55,7 @@ def _wait_for(process: subprocess.Popen[str], text: str, timeout: float) -> list
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="process groups and signals as on Linux")
 def test_ctrl_c_pauses_the_schedules_before_the_server_stops(tmp_path: Path) -> None:
-    (tmp_path / "project").mkdir()
+    (tmp_path / "project" / "data" / "inbox").mkdir(parents=True)
     # Its own session, so that the SIGINT below reaches its whole group, as Ctrl-C at a terminal does.
     serve = subprocess.Popen([sys.executable, "-m", "flows.serve", "--root", str(tmp_path / "project"),
                               "--no-pipeline", "--interval", "3600"], cwd=REPO, env=_env(tmp_path),
@@ -90,6 +90,8 @@ def test_ctrl_c_pauses_the_schedules_before_the_server_stops(tmp_path: Path) -> 
     (["--cron", "bad"], "argument --cron: 'bad' is not a cron expression (e.g. '*/15 * * * *')"),
     (["--spec", "missing.yaml"], "argument --spec: missing.yaml: no such file"),
     (["--root", "/nonexistent"], "argument --root: /nonexistent: no such directory"),
+    (["--root", "/proc/self"],
+     "argument --root: /proc/self: not a project to ingest into (no dvc.yaml and no data/inbox)"),
 ])
 def test_a_wrong_argument_is_one_error_line(tmp_path: Path, argv: list[str], message: str) -> None:
     run = subprocess.run([sys.executable, "-m", "flows.serve", *argv], cwd=tmp_path, env=_env(tmp_path),
