@@ -85,7 +85,7 @@ def test_sigkill_of_the_flow_process_stops_its_server(tmp_path: Path) -> None:
 
 @pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="needs Linux /proc")
 def test_a_flow_command_line_leaves_no_server_behind(tmp_path: Path) -> None:
-    (tmp_path / "project").mkdir()
+    (tmp_path / "project" / "data" / "inbox").mkdir(parents=True)  # a project to ingest into
     run = subprocess.Popen([sys.executable, "-m", "flows.ingest", "--root", str(tmp_path / "project"),
                             "--no-pipeline"], cwd=REPO, env=_env(tmp_path), stdout=subprocess.PIPE,
                            stderr=subprocess.STDOUT, text=True)
@@ -120,7 +120,7 @@ with api_session():
 
 @pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="needs Linux /proc")
 def test_a_flow_command_line_delivers_its_last_logs_before_its_server_stops(tmp_path: Path) -> None:
-    (tmp_path / "project").mkdir()
+    (tmp_path / "project" / "data" / "inbox").mkdir(parents=True)  # a project to ingest into
     run = subprocess.run([sys.executable, "-m", "flows.ingest", "--root", str(tmp_path / "project"), "--no-pipeline"],
                          cwd=REPO, env=_env(tmp_path), capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr

@@ -220,7 +220,7 @@ stages:
         again = subprocess.run([PY, "-m", "flows.ingest", "--root", str(project), "--no-pipeline", "--no-track"],
                                cwd=repo, env=env, capture_output=True, text=True, timeout=300)
         assert again.returncode == 0, again.stderr
-        assert "was left RUNNING by a killed process: marked crashed" in again.stderr, again.stderr
+        assert "was left RUNNING by a process that is gone: marked crashed" in again.stderr, again.stderr
         (tmp_path / "read_runs.py").write_text(READ_RUNS)
         read = subprocess.run([PY, str(tmp_path / "read_runs.py")], cwd=repo, env=env, capture_output=True,
                               text=True, timeout=300)
