@@ -49,9 +49,9 @@ def measure(crop: tuple[int, int], batch: int, steps: int, warmup: int) -> dict:
     """The phase medians and the per-operator profile of ``steps`` campaign steps."""
     from torch.profiler import ProfilerActivity, profile
 
-    from ucfnet.campaign import CampaignConfig
     from ucfnet.data.campaign_stream import CampaignStream
     from ucfnet.io.checkpoints import load_checkpoint
+    from ucfnet.training.campaign import CampaignConfig
     from ucfnet.training.stereo import stage_loss
 
     config = CampaignConfig()

@@ -33,9 +33,9 @@ ROOT = Path(__file__).resolve().parents[1]
 def _worker(crop: tuple[int, int], batch: int, steps: int, warmup: int) -> dict:
     import torch.distributed as dist
 
-    from ucfnet.campaign import CampaignConfig
     from ucfnet.data.campaign_stream import CampaignStream
     from ucfnet.io.checkpoints import load_checkpoint
+    from ucfnet.training.campaign import CampaignConfig
     from ucfnet.training.stereo import stage_loss
 
     world = int(os.environ.get("WORLD_SIZE", "1"))

@@ -15,18 +15,18 @@ import numpy as np
 import pytest
 import torch
 
-from ucfnet.campaign import (
+from ucfnet.data.campaign_augment import rescale_pair
+from ucfnet.data.campaign_stream import CampaignStream, step_batches
+from ucfnet.errors import ConfigError
+from ucfnet.io.checkpoints import load_checkpoint, save_checkpoint
+from ucfnet.models import UCFNet
+from ucfnet.training.campaign import (
     CampaignConfig,
     export_ema,
     lr_at,
     read_log,
     run_piece,
 )
-from ucfnet.data.campaign_augment import rescale_pair
-from ucfnet.data.campaign_stream import CampaignStream, step_batches
-from ucfnet.errors import ConfigError
-from ucfnet.io.checkpoints import load_checkpoint, save_checkpoint
-from ucfnet.models import UCFNet
 
 TINY = dict(total_steps=6, crop=(32, 64), batch_size=1, ema_decay=0.5, warmup_fraction=0.2)
 

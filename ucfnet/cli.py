@@ -151,9 +151,9 @@ def _evaluate(args: argparse.Namespace) -> None:
 def _campaign(args: argparse.Namespace) -> None:
     import torch
 
-    from ucfnet.campaign import export_ema, prepare_eval_data, read_config, run_piece, zero_shot_evaluator
     from ucfnet.runtime.allocator import keep_freed_memory
     from ucfnet.runtime.devices import resolve_device
+    from ucfnet.training.campaign import export_ema, prepare_eval_data, read_config, run_piece, zero_shot_evaluator
 
     keep_freed_memory()  # as every stage does: no page faults re-zeroing each step's volumes
     if args.threads:

@@ -44,7 +44,7 @@ from ucfnet.io.atomic import atomic_path
 from ucfnet.io.checkpoints import load_checkpoint, save_checkpoint
 from ucfnet.training.stereo import stage_loss
 
-log = logging.getLogger("ucfnet.campaign")
+log = logging.getLogger("ucfnet.training.campaign")
 
 STATE_FILE = "state.pt"
 #: the AdamW state, a file of its own so that each stays under the GPU burst's 16 MiB a file;
