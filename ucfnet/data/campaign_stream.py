@@ -23,8 +23,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from ucfnet.data.campaign_augment import GeneralisingAugment, generalising_augment, rescale_pair, scale_factors
-from ucfnet.data.synthetic import STYLES, DomainStyle, SyntheticScene, _nonoccluded, _photometric, _render_view, \
-    _scene_layers
+from ucfnet.data.synthetic import STYLES, render_scene
 from ucfnet.data.torch_datasets import to_chw
 
 #: the key of the campaign's scenes in ``numpy.random.default_rng([seed, CAMPAIGN_DOMAIN, index,
@@ -41,18 +40,6 @@ CAMPAIGN_STYLE = dataclasses.replace(
     object_radius=(0.04, 0.3), slanted_probability=0.7, max_slant=0.2, gamma=(0.85, 1.2),
     exposure=(0.75, 1.25), stereo_exposure_jitter=0.05, blur_sigma=(0.0, 0.6), noise_sigma=(0.0, 0.01),
 )
-
-
-def render_campaign_scene(rng: np.random.Generator, style: DomainStyle, height: int, width: int,
-                          min_disparity: float, max_disparity: float) -> SyntheticScene:
-    """One pair of ``style``'s domain, rendered as :func:`~ucfnet.data.synthetic.render_scene` renders
-    the pipeline's domains (exact disparities and occlusions)."""
-    layers = _scene_layers(rng, style, height, width, (min_disparity, max_disparity))
-    left, disparity, visible_left = _render_view(layers, height, width, right=False)
-    right, right_disparity, visible_right = _render_view(layers, height, width, right=True)
-    left, right = _photometric(rng, style, left, right, False)
-    return SyntheticScene(left, right, disparity, right_disparity,
-                          _nonoccluded(disparity, visible_left, visible_right))
 
 
 @dataclass(frozen=True)
@@ -81,8 +68,8 @@ class CampaignStream:
         height, width = self.crop_hw
         render_hw = (max(8, math.ceil(height / fy)), max(8, math.ceil(width / fx)))
         scene_key = [self.seed, CAMPAIGN_DOMAIN, int(index), CAMPAIGN_STREAM]
-        scene = render_campaign_scene(np.random.default_rng(scene_key), CAMPAIGN_STYLE, *render_hw, low / fx,
-                                      max(high / fx, low / fx + 1.0))
+        scene = render_scene(np.random.default_rng(scene_key), CAMPAIGN_STYLE, *render_hw, low / fx,
+                             max(high / fx, low / fx + 1.0))
         left, right, disparity = scene.left, scene.right, scene.disparity
         if render_hw != (height, width):
             left, right, disparity = rescale_pair(left, right, disparity, (height, width))

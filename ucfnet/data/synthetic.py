@@ -38,10 +38,10 @@ import numpy as np
 from tqdm import tqdm
 
 from ucfnet.config import SyntheticDomainParams
-from ucfnet.io.atomic import atomic_directory
 from ucfnet.data.formats import Calibration, write_calib, write_image, write_occlusion_mask, write_pfm
 from ucfnet.data.textures import random_texture, texture_affine
 from ucfnet.errors import DatasetError
+from ucfnet.io.atomic import atomic_directory
 
 DOMAIN_KINDS = ("source", "target", "holdout")
 
@@ -347,15 +347,23 @@ def _photometric(rng: np.random.Generator, style: DomainStyle, left: np.ndarray,
 def _check_arguments(kind: str, min_disparity: float, max_disparity: float) -> None:
     if kind not in STYLES:
         raise DatasetError(f"synthetic domain kind {kind!r}: expected one of {', '.join(DOMAIN_KINDS)}")
+    _check_range(min_disparity, max_disparity)
+
+
+def _check_range(min_disparity: float, max_disparity: float) -> None:
     if not 0 < min_disparity < max_disparity:
         raise DatasetError(f"synthetic disparity range {min_disparity}…{max_disparity}: expected 0 < min < max")
 
 
-def render_scene(rng: np.random.Generator, kind: str, height: int, width: int, min_disparity: float,
+def render_scene(rng: np.random.Generator, style: str | DomainStyle, height: int, width: int, min_disparity: float,
                  max_disparity: float, grayscale: bool = False) -> SyntheticScene:
-    """Render one pair of domain ``kind`` in memory (see the module docstring)."""
-    _check_arguments(kind, min_disparity, max_disparity)
-    style = STYLES[kind]
+    """Render one pair in memory (see the module docstring) in ``style``: a domain kind of
+    :data:`STYLES` or a :class:`DomainStyle` of its own (the campaign's scenes)."""
+    if isinstance(style, str):
+        _check_arguments(style, min_disparity, max_disparity)
+        style = STYLES[style]
+    else:
+        _check_range(min_disparity, max_disparity)
     layers = _scene_layers(rng, style, height, width, (min_disparity, max_disparity))
     left, disparity, visible_left = _render_view(layers, height, width, right=False)
     right, right_disparity, visible_right = _render_view(layers, height, width, right=True)
