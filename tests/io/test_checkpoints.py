@@ -1,4 +1,5 @@
-"""Checkpoints carry a SHA-256 of their tensors: same-size corruption is refused, old files still load."""
+"""Checkpoints carry a SHA-256 of their whole payload (configs, metadata, tensors): same-size corruption
+anywhere is refused in one line, old files still load."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ import pytest
 import torch
 
 from ucfnet.errors import CheckpointError
-from ucfnet.io.checkpoints import CHECKSUM_KEY, load_checkpoint, save_checkpoint
+from ucfnet.io.checkpoints import CHECKSUM_KEY, TENSOR_CHECKSUM_KEY, load_checkpoint, payload_checksum, save_checkpoint, \
+    tensor_checksum
 from ucfnet.models.stereo.network import UCFNet
 
 
@@ -36,9 +38,41 @@ def test_bytes_flipped_inside_a_tensor_with_the_mtime_restored_are_refused(tmp_p
     path.write_bytes(bytes(data))
     os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns))  # what `dvc status` looks at is unchanged
     assert path.stat().st_size == stat.st_size and path.stat().st_mtime_ns == stat.st_mtime_ns
-    with pytest.raises(CheckpointError, match=r"model\.pt is corrupt: its tensors do not match the SHA-256") as error:
+    with pytest.raises(CheckpointError, match=r"model\.pt is corrupt: its contents .* do not match the SHA-256") as error:
         load_checkpoint(path)
     assert "\n" not in str(error.value)
+
+
+def test_a_byte_flipped_in_the_config_is_refused(tmp_path: Path) -> None:
+    """The pickled config: max_disp 32 becomes 48 with one byte, a network that would build and load."""
+    path, _ = _saved(tmp_path)
+    data = bytearray(path.read_bytes())
+    value = data.index(b"K", data.index(b"max_disp")) + 1  # BININT1's operand: the int itself
+    assert data[value] == 32
+    data[value] = 48
+    path.write_bytes(bytes(data))
+    assert torch.load(path, weights_only=True)["stereo"]["config"]["max_disp"] == 48  # still a valid file
+    with pytest.raises(CheckpointError, match=r"model\.pt is corrupt: its contents") as error:
+        load_checkpoint(path)
+    assert "\n" not in str(error.value)
+
+
+def test_metadata_is_covered_and_older_tensor_digests_are_still_checked(tmp_path: Path) -> None:
+    path, _ = _saved(tmp_path)
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    assert payload[CHECKSUM_KEY] == payload_checksum(payload)
+    assert payload_checksum({**payload, "meta": {"stage": "tset"}}) != payload[CHECKSUM_KEY]
+    assert payload_checksum({**payload, "meta": {"stage": "test", "step": None}}) != payload[CHECKSUM_KEY]
+    legacy = {key: value for key, value in payload.items() if key != CHECKSUM_KEY}
+    legacy[TENSOR_CHECKSUM_KEY] = tensor_checksum(legacy)
+    state = legacy["stereo"]["state"]
+    name = max(state, key=lambda key: state[key].numel())
+    state[name] = state[name].clone()
+    state[name].view(-1)[0] += 1.0
+    with open(path, "wb") as handle:
+        torch.save(legacy, handle)
+    with pytest.raises(CheckpointError, match="corrupt: its tensors do not match"):
+        load_checkpoint(path)
 
 
 def test_a_checkpoint_from_before_the_checksum_still_loads(tmp_path: Path) -> None:
@@ -68,6 +102,7 @@ def test_a_checkpoint_of_another_width_is_refused_in_one_short_line(tmp_path: Pa
     path, _ = _saved(tmp_path)
     payload = torch.load(path, map_location="cpu", weights_only=True)
     payload["stereo"]["config"]["width"] = 0.25  # the weights are of width 0.125
+    payload[CHECKSUM_KEY] = payload_checksum(payload)  # saved so, not corrupted
     with open(path, "wb") as handle:
         torch.save(payload, handle)
     with pytest.raises(CheckpointError) as error:

@@ -9,11 +9,14 @@ Layout of the saved dict (only tensors, containers and Python primitives, never 
       "mono":   {"config": {...}, "state": state_dict} | None,
       "meta":   {...JSON-like: stage, round, step, params hash...},
       "training": {...resume state: optimizer state dicts, step, RNG tensors...} | None,
-      "sha256": hex digest of every tensor above (key path, dtype, shape and bytes), in key order,
+      "payload_sha256": hex digest of everything above (every key path with its value: configs,
+                        metadata and each tensor's dtype, shape and bytes), in key order,
     }
 
 The digest catches same-size corruption that a file's size and mtime (and so ``dvc status``)
-cannot see; a checkpoint written before it existed still loads, unchecked.
+cannot see: a flipped byte in a tensor, and one in a config (``max_disp``) or the metadata. Files of
+before it still load: one with the older ``sha256`` (its tensors only) is checked against that,
+one with neither unchecked.
 """
 
 from __future__ import annotations
@@ -34,8 +37,11 @@ from ucfnet.io.atomic import atomic_path
 
 FORMAT = "ucfnet-checkpoint"
 VERSION = 1
-#: the payload key of the tensors' digest (absent in checkpoints written before it)
-CHECKSUM_KEY = "sha256"
+#: the payload key of the whole payload's digest (what :func:`save_checkpoint` writes)
+CHECKSUM_KEY = "payload_sha256"
+#: the key of the tensors-only digest of older checkpoints (checked where it is the only one)
+TENSOR_CHECKSUM_KEY = "sha256"
+_CHECKSUM_KEYS = (CHECKSUM_KEY, TENSOR_CHECKSUM_KEY)
 
 
 @dataclass
@@ -60,26 +66,44 @@ def _entry(model: nn.Module | None) -> dict[str, Any] | None:
     return {"class": type(model).__name__, "config": dict(config), "state": state}
 
 
-def _tensors(value: Any, key: str = "") -> Iterator[tuple[str, torch.Tensor]]:
-    """Every tensor inside ``value`` with its key path, dict keys in sorted order."""
-    if isinstance(value, torch.Tensor):
-        yield key, value
-    elif isinstance(value, dict):
+def _leaves(value: Any, key: str = "", legacy: str = "") -> Iterator[tuple[str, str, Any]]:
+    """Every tensor and primitive inside ``value`` with its key path (typed, so ``{"1": x}`` and
+    ``[x]`` hash apart) and the bare path the older tensors-only digest used, dict keys in sorted
+    order; an empty container is a leaf of its own, so ``{}`` and ``None`` hash apart."""
+    if isinstance(value, dict) and value:
         for name in sorted(value, key=str):
-            yield from _tensors(value[name], f"{key}/{name}")
-    elif isinstance(value, (list, tuple)):
+            yield from _leaves(value[name], f"{key}/{type(name).__name__}:{name}", f"{legacy}/{name}")
+    elif isinstance(value, (list, tuple)) and value:
         for index, item in enumerate(value):
-            yield from _tensors(item, f"{key}/{index}")
+            yield from _leaves(item, f"{key}/{type(value).__name__}[{index}]", f"{legacy}/{index}")
+    else:
+        yield key, legacy, value
+
+
+def _update(digest: Any, key: str, value: Any, *, tensors_only: bool) -> None:
+    if isinstance(value, torch.Tensor):
+        flat = value.detach().cpu().contiguous().reshape(-1)
+        digest.update(f"{key}|{flat.dtype}|{tuple(value.shape)}|".encode())
+        digest.update(flat.view(torch.uint8).numpy().tobytes() if flat.numel() else b"")
+    elif not tensors_only:
+        digest.update(f"{key}|{type(value).__name__}|{value!r}|".encode())
+
+
+def payload_checksum(payload: dict[str, Any]) -> str:
+    """SHA-256 over every key path and value in ``payload`` (configs, metadata, training state and
+    each tensor's dtype, shape and bytes; its checksum keys aside)."""
+    digest = hashlib.sha256()
+    for key, _, value in _leaves({k: v for k, v in payload.items() if k not in _CHECKSUM_KEYS}):
+        _update(digest, key, value, tensors_only=False)
+    return digest.hexdigest()
 
 
 def tensor_checksum(payload: dict[str, Any]) -> str:
-    """SHA-256 over the key path, dtype, shape and bytes of every tensor in ``payload`` (its own
-    :data:`CHECKSUM_KEY` aside)."""
+    """The older digest (:data:`TENSOR_CHECKSUM_KEY`): SHA-256 over the key path, dtype, shape and
+    bytes of every tensor in ``payload`` alone."""
     digest = hashlib.sha256()
-    for key, tensor in _tensors({k: v for k, v in payload.items() if k != CHECKSUM_KEY}):
-        flat = tensor.detach().cpu().contiguous().reshape(-1)
-        digest.update(f"{key}|{flat.dtype}|{tuple(tensor.shape)}|".encode())
-        digest.update(flat.view(torch.uint8).numpy().tobytes() if flat.numel() else b"")
+    for _, legacy, value in _leaves({k: v for k, v in payload.items() if k not in _CHECKSUM_KEYS}):
+        _update(digest, legacy, value, tensors_only=True)
     return digest.hexdigest()
 
 
@@ -102,7 +126,7 @@ def save_checkpoint(
         "meta": dict(meta or {}),
         "training": training,
     }
-    payload[CHECKSUM_KEY] = tensor_checksum(payload)
+    payload[CHECKSUM_KEY] = payload_checksum(payload)
     path = Path(path)
     # Through a file handle: given a path, torch.save names the archive's records after the
     # (random) temporary file, and the same weights would hash differently on every run.
@@ -191,11 +215,21 @@ def read_checkpoint_payload(path: str | os.PathLike[str]) -> dict[str, Any]:
         raise CheckpointError(
             f"checkpoint {path} has format version {payload.get('version')}, expected {VERSION}"
         )
-    recorded = payload.get(CHECKSUM_KEY)
-    if recorded is not None and recorded != tensor_checksum(payload):
-        raise CheckpointError(f"checkpoint {path} is corrupt: its tensors do not match the SHA-256 it"
-                              " was saved with (restore it, e.g. with `dvc checkout`, or re-create it)")
+    check_payload(payload, path)
     return payload
+
+
+def check_payload(payload: dict[str, Any], path: Path) -> None:
+    """Refuse a payload whose contents differ from the digest it was saved with, in one line."""
+    if payload.get(CHECKSUM_KEY) is not None:
+        intact, what = payload[CHECKSUM_KEY] == payload_checksum(payload), "its contents (config, metadata, tensors)"
+    elif payload.get(TENSOR_CHECKSUM_KEY) is not None:
+        intact, what = payload[TENSOR_CHECKSUM_KEY] == tensor_checksum(payload), "its tensors"
+    else:
+        return
+    if not intact:
+        raise CheckpointError(f"checkpoint {path} is corrupt: {what} do not match the SHA-256 it was saved"
+                              " with (restore it, e.g. with `dvc checkout`, or re-create it)")
 
 
 def _load_failure(exc: Exception) -> str:
