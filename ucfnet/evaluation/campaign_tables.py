@@ -1,8 +1,10 @@
 """The generated tables of the pre-training campaign and of the training-step profile.
 
-``campaign_curve_table`` is the model card's learning curve: the EMA's zero-shot metrics at
-every checkpoint of ``weights/campaign/log.jsonl`` (thinned to at most :data:`CURVE_ROWS` rows,
-first and last always kept). ``train_profile_table`` is ``benchmarks/train_profile.py``'s JSON.
+``release_table`` is the model card's release: ``weights/release.json``, written by
+``ucfnet campaign --release``. ``campaign_curve_table`` is the model card's learning curve: the
+EMA's zero-shot metrics at every checkpoint of ``weights/campaign/log.jsonl`` (thinned to at
+most :data:`CURVE_ROWS` rows, first and last always kept). ``train_profile_table`` is
+``benchmarks/train_profile.py``'s JSON.
 """
 
 from __future__ import annotations
@@ -52,6 +54,27 @@ def campaign_curve_table(log: Sequence[Mapping[str, Any]] | None) -> str:
     summary = (f"\n\n{last['step']} steps in {last['piece']} piece(s), {last['wall_s'] / 3600:.2f} h of training "
                f"wall time, on: {'; '.join(machines)}.")
     return markdown_table(header, rows) + summary
+
+
+def release_table(release: Mapping[str, Any] | None) -> str:
+    """The shipped release: file, SHA-256, how and why it was cut, and its step's zero-shot metrics."""
+    if not release:
+        return "No `weights/release.json` committed yet: the campaign has not been released."
+    scores = release["zero_shot"]
+    metrics = "; ".join(f"{name} {_figure({'ema': scores}, dataset, metric)}"
+                        for dataset, metric, name in CURVE_COLUMNS)
+    rows = [
+        ["file", f"`{release['file']}`, SHA-256 `{release['sha256']}`, {release['size_bytes']:,} bytes"],
+        ["command", f"`{release['command']}`"],
+        ["step", f"{release['step']:,} of the campaign's {release['total_steps']:,} (after the "
+                 f"{release['steps_before_campaign']:,} steps of `{release['started_from']}`, which it started from)"],
+        ["why this step", release["reason"]],
+        ["pieces, wall time", f"{release['pieces']} pieces, {release['wall_s'] / 3600:.2f} h of training"],
+        ["machines", "; ".join(release["machines"])],
+        ["code", ", ".join(f"`{commit}`" for commit in release["commits"]) + " (the commits the pieces ran)"],
+        ["zero-shot at that step (its log line, the EMA)", metrics],
+    ]
+    return markdown_table(["", ""], rows)
 
 
 def train_profile_table(profile: Mapping[str, Any] | None) -> str:

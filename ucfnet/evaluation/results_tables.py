@@ -28,7 +28,7 @@ from typing import Any
 import yaml
 
 from ucfnet.errors import InputFileError
-from ucfnet.evaluation.campaign_tables import campaign_curve_table, train_profile_table
+from ucfnet.evaluation.campaign_tables import campaign_curve_table, release_table, train_profile_table
 from ucfnet.evaluation.markdown import markdown_table
 from ucfnet.evaluation.seeds import AUC_SOURCES, default_variant, per_seed
 from ucfnet.headline import headline_metric
@@ -44,10 +44,11 @@ SOURCES = {
     "mono": "metrics/mono.json",
     "seeds": "metrics/seeds.json",
     "camera": "metrics/camera_walkthrough.json",
+    "release": "weights/release.json",
     "params": "params.yaml",
 }
 #: the sources that may be absent (their blocks say so)
-OPTIONAL_SOURCES = frozenset({"seeds", "camera"})
+OPTIONAL_SOURCES = frozenset({"seeds", "camera", "release"})
 #: the card's metrics of the shipped weights: one ``ucfnet evaluate --json`` file a dataset
 WEIGHTS_METRICS = "weights/metrics"
 #: the pre-training campaign's log (one JSON line a checkpoint) and the training-step profile
@@ -83,6 +84,7 @@ class Sources:
     weights: Mapping[str, Any] | None
     label_sources: Mapping[str, Any] | None = None
     camera: Mapping[str, Any] | None = None
+    release: Mapping[str, Any] | None = None
     campaign: Sequence[Mapping[str, Any]] | None = None
     train_profile: Mapping[str, Any] | None = None
 
@@ -402,6 +404,7 @@ BLOCKS: dict[str, Callable[[Sources], str]] = {
     "weights-metrics": weights_table,
     "camera-walkthrough": camera_table,
     "campaign-curve": lambda sources: campaign_curve_table(sources.campaign),
+    "release": lambda sources: release_table(sources.release),
     "train-profile": lambda sources: train_profile_table(sources.train_profile),
 }
 
