@@ -1,7 +1,8 @@
 """The ingest flow: move new unlabelled pairs from the inbox into ``data/ingested``, then adapt.
 
-The steps (recover, scan, validate, commit, quarantine) are :mod:`ucfnet.ingest`; this flow runs
-each as a Prefect task, publishes a summary artifact and, when pairs were accepted, starts a new
+The steps (recover, scan, validate, commit, quarantine) and their order are :mod:`ucfnet.ingest`
+(:func:`~ucfnet.ingest.run.ingest_inbox`); this thin wrapper runs each as a Prefect task,
+publishes a summary artifact and, when pairs were accepted, starts a new
 adaptation through the pipeline flow. The pipeline sees the pairs once ``pairs:data/ingested``
 is one of the ``targets`` in params.yaml. When it adds pairs it emits the Prefect event
 :data:`PAIRS_ADDED_EVENT` (resource :func:`dataset_resource_id`), on which prefect.yaml's trigger
@@ -30,9 +31,13 @@ from flows.cli_args import ingest_root, positive_int
 from flows.cli_errors import check_params, check_writable, run_with_one_line_errors
 from flows.dvc_stages import run_dvc, stale_stages
 from flows.pipeline import pipeline_flow
-from ucfnet import ingest
+from ucfnet.data.rectification import MAX_ROW_OFFSET_PX
 from ucfnet.errors import InputFileError
 from ucfnet.evaluation.report import Table, markdown_table
+from ucfnet.ingest.commit import IngestedPair
+from ucfnet.ingest.paths import IngestBusyError, IngestPaths
+from ucfnet.ingest.run import IngestReport, ingest_inbox
+from ucfnet.ingest.track import dvc_tracked, track_with_dvc
 from ucfnet.io.pixel_limit import DEFAULT_MAX_PIXELS, set_max_pixels
 
 SUMMARY_KEY = "ucfnet-ingest"
@@ -47,6 +52,8 @@ PIPELINE_STARTED_LABEL = "ucfnet.pipeline-started"
 #: reads changed its outputs stay identical and DVC skips everything downstream
 DEFAULT_REFRESH = ("target_manifests",)
 
+#: :func:`track_ingested`'s result when nothing was put under DVC
+NOT_TRACKED = {"tracked": [], "pushed": False, "ok": True}
 
 
 @functools.cache
@@ -55,17 +62,17 @@ def _as_task(step: Callable[..., Any]) -> Task:
     return task(step, name=step.__name__.strip("_").replace("_", "-"), cache_policy=NO_CACHE)
 
 
-def _row_offset(pair: ingest.IngestedPair) -> str:
+def _row_offset(pair: IngestedPair) -> str:
     if pair.row_offset_px is None:
         return "not judged (too few matches)"
     return f"{pair.row_offset_px:.2f}" + ("" if pair.rectified else " — unrectified: left out of training")
 
 
-def _unrectified(report: ingest.IngestReport) -> list[str]:
+def _unrectified(report: IngestReport) -> list[str]:
     return [p.pair_id for p in report.accepted + report.recovered if not p.rectified]
 
 
-def _summary(report: ingest.IngestReport) -> str:
+def _summary(report: IngestReport) -> str:
     accepted = Table("accepted", ["pair_id", "inbox name", "size", "rows off (px)"],
                      [[p.pair_id, p.name, f"{p.height}x{p.width}", _row_offset(p)]
                       for p in report.accepted + report.recovered])
@@ -76,7 +83,7 @@ def _summary(report: ingest.IngestReport) -> str:
              f" **{len(report.waiting)}** left waiting in the inbox."]
     if _unrectified(report):
         parts.append(f"**{len(_unrectified(report))}** accepted pairs are not rectified (rows off by more than"
-                     f" {ingest.MAX_ROW_OFFSET_PX:g} px): training leaves them out unless the target's spec says"
+                     f" {MAX_ROW_OFFSET_PX:g} px): training leaves them out unless the target's spec says"
                      " `?unrectified=keep`.")
     if accepted.rows:
         parts.append("### Accepted\n\n" + markdown_table(accepted))
@@ -87,13 +94,12 @@ def _summary(report: ingest.IngestReport) -> str:
 
 def track_ingested(root: str, target: str, push: bool) -> dict[str, Any]:
     """What the run put under DVC (the ingest itself ``dvc add``-ed each batch before removing its
-    inbox copies, :func:`ucfnet.ingest.track_with_dvc`), then ``dvc push`` of it if ``push``, so a
+    inbox copies, :func:`ucfnet.ingest.track.track_with_dvc`), then ``dvc push`` of it if ``push``, so a
     lost disk does not lose the only copy. Outside a DVC project nothing is tracked."""
     logger = get_run_logger()
-    folder = Path(root) / target
-    present = [f"{target}/{name}" for name in ingest.DVC_TRACKED if (folder / name).exists()]
-    if not (Path(root) / ".dvc").is_dir() or not present:
-        return {"tracked": [], "pushed": False, "ok": True}
+    present = dvc_tracked(IngestPaths.under(root, target=target), root)
+    if not present:
+        return dict(NOT_TRACKED)
     logger.info("under DVC: %s (commit the .dvc files; `dvc push` backs the pairs up)",
                 ", ".join(p + ".dvc" for p in present))
     if not push:
@@ -160,16 +166,14 @@ def ingest_flow(
     if not Path(root).is_dir():
         raise InputFileError(f"ingest root {root}: no such directory (the project to ingest into must exist)")
     set_max_pixels(max_pixels or project_max_pixels(Path(root)))
-    paths = ingest.IngestPaths.under(root, inbox=inbox, target=target, quarantine=quarantine)
+    paths = IngestPaths.under(root, inbox=inbox, target=target, quarantine=quarantine)
     try:
-        report = ingest.ingest_inbox(paths, min_age_seconds=min_age_seconds,
-                                     orphan_grace_seconds=orphan_grace_seconds, run_step=_as_task,
-                                     track=functools.partial(ingest.track_with_dvc, root=root) if track else None)
-    except ingest.IngestBusyError as busy:
+        report = ingest_inbox(paths, min_age_seconds=min_age_seconds, orphan_grace_seconds=orphan_grace_seconds,
+                              run_step=_as_task, track=functools.partial(track_with_dvc, root=root) if track else None)
+    except IngestBusyError as busy:
         logger.warning("%s; this run does nothing", busy)
         return {"accepted": 0, "recovered": 0, "quarantined": 0, "waiting": 0, "pair_ids": [], "unrectified": [],
-                "busy": True,
-                "resumed": [], "dvc": {"tracked": [], "pushed": False, "ok": True}}
+                "busy": True, "resumed": [], "dvc": dict(NOT_TRACKED)}
     for item in report.quarantined:
         logger.warning("quarantined %s: %s", item.inbox_file, item.reason)
     if report.waiting:
@@ -183,7 +187,7 @@ def ingest_flow(
     summary = {"accepted": len(report.accepted), "recovered": len(report.recovered),
                "quarantined": len(report.quarantined), "waiting": len(report.waiting), "pair_ids": new,
                "unrectified": _unrectified(report), "busy": False, "resumed": [],
-               "dvc": track_ingested(root, target, push) if track else {"tracked": [], "pushed": False, "ok": True}}
+               "dvc": track_ingested(root, target, push) if track else dict(NOT_TRACKED)}
     if new:
         emit_pairs_added(target, new, pipeline_started=run_pipeline)
     if new and run_pipeline:

@@ -1,4 +1,4 @@
-"""Inbox ingest (ucfnet.ingest) without Prefect: validation, quarantine, idempotency, crash safety."""
+"""Inbox ingest (the ucfnet.ingest package) without Prefect: validation, quarantine, idempotency, crash safety."""
 
 from __future__ import annotations
 
@@ -8,16 +8,21 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import ModuleType
 
 import cv2
 import numpy as np
 import pytest
 
-from ucfnet import ingest
-from ucfnet.data.inbox import IngestError, IngestPaths, name_problem
 from ucfnet.data.pairs import pair_id_for
 from ucfnet.data.specs import resolve_dataset
-from ucfnet.ingest import ingest_inbox
+from ucfnet.ingest import commit, quarantine, run
+from ucfnet.ingest.paths import IngestBusyError, IngestError, IngestPaths
+from ucfnet.ingest.quarantine import LINK_NOTE_SUFFIX
+from ucfnet.ingest.run import exclusive, ingest_inbox
+from ucfnet.ingest.scan import name_problem
+from ucfnet.ingest.tables import read_ingested, read_quarantined
+from ucfnet.ingest.track import DVC_TRACKED, track_with_dvc
 
 OLD = time.time() - 7200  # older than the orphan grace period
 
@@ -88,12 +93,12 @@ def test_accepts_good_and_quarantines_bad(paths: IngestPaths, tmp_path: Path) ->
     report = ingest_inbox(paths, min_age_seconds=60)
 
     assert sorted(p.pair_id for p in report.accepted) == sorted(expected.values())
-    rows = ingest.read_ingested(paths)
+    rows = read_ingested(paths)
     assert sorted(r["pair_id"] for r in rows) == sorted(expected.values())
     for row in rows:
         assert row["left"] == f"left/{row['pair_id']}.png" and (paths.target / row["left"]).is_file()
         assert (paths.target / row["right"]).is_file() and (row["height"], row["width"]) == (32, 40)
-    reasons = {r["inbox_file"]: r["reason"] for r in ingest.read_quarantined(paths)}
+    reasons = {r["inbox_file"]: r["reason"] for r in read_quarantined(paths)}
     assert "corrupt" in reasons["left/corrupt.png"] and "left/corrupt.png" in reasons["left/corrupt.png"]
     assert "differs" in reasons["right/mismatch.png"]
     assert "duplicate" in reasons["left/zcopy.png"] and "duplicate" in reasons["right/zcopy.png"]
@@ -103,7 +108,7 @@ def test_accepts_good_and_quarantines_bad(paths: IngestPaths, tmp_path: Path) ->
     # the link is kept inert: a note naming its target, no live link to an outside file; the target
     # is never touched or copied
     assert not [p for p in paths.quarantine.rglob("*") if p.is_symlink()] and outside.is_file()
-    [note] = (paths.quarantine / "left").glob(f"*{ingest.LINK_NOTE_SUFFIX}")
+    [note] = (paths.quarantine / "left").glob(f"*{LINK_NOTE_SUFFIX}")
     assert str(outside) in note.read_text() and outside.read_bytes() not in note.read_bytes()
     # no quarantine file carries its inbox name
     assert not any(p.name in reasons for p in paths.quarantine.rglob("*.png"))
@@ -133,15 +138,15 @@ def test_idempotent_and_redropped_pair_is_duplicate(paths: IngestPaths) -> None:
     third = ingest_inbox(paths, min_age_seconds=0)
     assert not third.accepted
     assert all("duplicate" in q.reason and expected["good1.png"] in q.reason for q in third.quarantined)
-    assert len(ingest.read_ingested(paths)) == 2
+    assert len(read_ingested(paths)) == 2
 
 
 class CrashError(RuntimeError):
     pass
 
 
-def _crash_after(monkeypatch: pytest.MonkeyPatch, name: str, calls_before_crash: int = 0) -> None:
-    real = getattr(ingest, name)
+def _crash_after(monkeypatch: pytest.MonkeyPatch, module: ModuleType, name: str, calls_before_crash: int = 0) -> None:
+    real = getattr(module, name)
     count = {"n": 0}
 
     def wrapper(*args, **kwargs):
@@ -151,31 +156,31 @@ def _crash_after(monkeypatch: pytest.MonkeyPatch, name: str, calls_before_crash:
         count["n"] += 1
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(ingest, name, wrapper)
+    monkeypatch.setattr(module, name, wrapper)
 
 
-@pytest.mark.parametrize(("step", "calls"), [
-    ("write_journal", 0),        # journal written, nothing placed
-    ("_place", 1),               # crash after the second pair was placed
-    ("append_manifest", 0),      # placed and recorded, inbox untouched
-    ("_remove_from_inbox", 0),   # one pair's inbox files removed, the others left
-    ("write_rows", 1),           # quarantine table written, files not yet moved
+@pytest.mark.parametrize(("module", "step", "calls"), [
+    (commit, "write_journal", 0),        # journal written, nothing placed
+    (commit, "_place", 1),               # crash after the second pair was placed
+    (commit, "append_manifest", 0),      # placed and recorded, inbox untouched
+    (commit, "_remove_from_inbox", 0),   # one pair's inbox files removed, the others left
+    (quarantine, "write_rows", 0),       # quarantine table written, files not yet moved
 ])
 def test_crash_then_rerun_loses_and_duplicates_nothing(
-    paths: IngestPaths, monkeypatch: pytest.MonkeyPatch, step: str, calls: int,
+    paths: IngestPaths, monkeypatch: pytest.MonkeyPatch, module: ModuleType, step: str, calls: int,
 ) -> None:
     expected = _good_inbox(paths, 3)
     _pair(paths.inbox, "mismatch.png", seed=60, right_hw=(31, 40))
     with monkeypatch.context() as patch:
-        _crash_after(patch, step, calls)
+        _crash_after(patch, module, step, calls)
         with pytest.raises(CrashError):
             ingest_inbox(paths, min_age_seconds=0)
     ingest_inbox(paths, min_age_seconds=0)
-    rows = ingest.read_ingested(paths)
+    rows = read_ingested(paths)
     assert sorted(r["pair_id"] for r in rows) == sorted(expected.values())  # each exactly once
     assert sorted(p.name for p in (paths.target / "left").iterdir()) == sorted(f"{i}.png" for i in expected.values())
     assert _inbox_files(paths) == []
-    quarantined = ingest.read_quarantined(paths)
+    quarantined = read_quarantined(paths)
     assert sorted(r["inbox_file"] for r in quarantined) == ["left/mismatch.png", "right/mismatch.png"]
     assert all("duplicate" not in r["reason"] for r in quarantined)
     assert len(list(paths.quarantine.glob("*/*.png"))) == 2
@@ -200,7 +205,7 @@ def test_unreadable_journal_is_a_clear_error(paths: IngestPaths) -> None:
 
 def test_file_replaced_after_scan_is_left_for_the_next_run(paths: IngestPaths, monkeypatch) -> None:
     _good_inbox(paths, 1)
-    real_scan = ingest.scan_inbox
+    real_scan = run.scan_inbox
 
     def scan_then_replace(*args, **kwargs):
         scan = real_scan(*args, **kwargs)
@@ -208,7 +213,7 @@ def test_file_replaced_after_scan_is_left_for_the_next_run(paths: IngestPaths, m
         os.utime(replaced, (OLD + 5, OLD + 5))
         return scan
 
-    monkeypatch.setattr(ingest, "scan_inbox", scan_then_replace)
+    monkeypatch.setattr(run, "scan_inbox", scan_then_replace)
     report = ingest_inbox(paths, min_age_seconds=0)
     assert not report.accepted and report.waiting == ["good0.png"]
     assert _inbox_files(paths) == ["left/good0.png", "right/good0.png"]
@@ -216,7 +221,7 @@ def test_file_replaced_after_scan_is_left_for_the_next_run(paths: IngestPaths, m
 
 def test_a_second_concurrent_ingest_is_refused(paths: IngestPaths) -> None:
     _good_inbox(paths, 1)
-    with ingest.exclusive(paths), pytest.raises(ingest.IngestBusyError, match="running"):
+    with exclusive(paths), pytest.raises(IngestBusyError, match="running"):
         ingest_inbox(paths, min_age_seconds=0)
     assert len(ingest_inbox(paths, min_age_seconds=0).accepted) == 1  # the lock is released
 
@@ -261,9 +266,9 @@ def test_the_shipped_gitignore_lets_dvc_track_the_ingested_pairs(tmp_path: Path)
     _dvc_project(tmp_path, (REPO / ".gitignore").read_text())
     paths = IngestPaths.under(tmp_path)
     _good_inbox(paths, 2)
-    report = ingest_inbox(paths, min_age_seconds=0, track=functools.partial(ingest.track_with_dvc, root=tmp_path))
+    report = ingest_inbox(paths, min_age_seconds=0, track=functools.partial(track_with_dvc, root=tmp_path))
     assert len(report.accepted) == 2 and _inbox_files(paths) == []
-    for name in ingest.DVC_TRACKED:
+    for name in DVC_TRACKED:
         assert (paths.target / f"{name}.dvc").is_file()
         assert not _git_ignored(tmp_path, f"data/ingested/{name}.dvc")  # committable beside the data
         assert _git_ignored(tmp_path, f"data/ingested/{name}")  # the data itself stays out of git
@@ -284,12 +289,12 @@ def test_a_failed_dvc_add_is_an_error_with_dvcs_reason_and_keeps_the_inbox(tmp_p
     _dvc_project(tmp_path, shipped.replace("!/data/ingested/*.dvc\n", ""))
     paths = IngestPaths.under(tmp_path)
     _good_inbox(paths, 2)
-    track = functools.partial(ingest.track_with_dvc, root=tmp_path)
+    track = functools.partial(track_with_dvc, root=tmp_path)
     with pytest.raises(IngestError, match="is git-ignored") as failure:
         ingest_inbox(paths, min_age_seconds=0, track=track)
     assert "dvc add data/ingested/left" in str(failure.value) and "\n" not in str(failure.value)
     assert len(_inbox_files(paths)) == 4  # nothing lost: the inbox copies stay
-    assert len(ingest.read_ingested(paths)) == 2
+    assert len(read_ingested(paths)) == 2
     (tmp_path / ".gitignore").write_text(shipped)  # fixed: the next run finishes the batch
     report = ingest_inbox(paths, min_age_seconds=0, track=track)
     assert len(report.recovered) == 2 and _inbox_files(paths) == []

@@ -20,9 +20,11 @@ from prefect.flows import load_flow_from_entrypoint
 
 from flows.ingest import SUMMARY_KEY, ingest_flow
 from flows.serve import build_deployments, parse_args
-from ucfnet import ingest
 from ucfnet.data.pairs import pair_id_for
 from ucfnet.errors import InputFileError
+from ucfnet.ingest import commit
+from ucfnet.ingest.paths import IngestPaths
+from ucfnet.ingest.tables import read_ingested, read_quarantined
 
 OLD = time.time() - 7200
 PY = sys.executable
@@ -68,8 +70,8 @@ def test_mixed_inbox_then_idempotent(prefect_server, tmp_path: Path) -> None:
     assert _files(target) == sorted(
         ["manifest.parquet", *(f"left/{i}.png" for i in ids.values()), *(f"right/{i}.png" for i in ids.values())]
     )
-    paths = ingest.IngestPaths.under(tmp_path)
-    reasons = {r["inbox_file"]: r["reason"] for r in ingest.read_quarantined(paths)}
+    paths = IngestPaths.under(tmp_path)
+    reasons = {r["inbox_file"]: r["reason"] for r in read_quarantined(paths)}
     assert "corrupt" in reasons["left/corrupt.png"]
     assert "differs" in reasons["right/wide.png"]
     assert "duplicate" in reasons["left/zz_dup.png"]
@@ -91,7 +93,7 @@ def test_crash_after_copy_then_rerun(prefect_server, tmp_path: Path, monkeypatch
         raise RuntimeError("killed between the copy and the manifest")
 
     with monkeypatch.context() as patch:
-        patch.setattr(ingest, "append_manifest", crash)
+        patch.setattr(commit, "append_manifest", crash)
         state = ingest_flow(root=str(tmp_path), min_age_seconds=0, run_pipeline=False, return_state=True)
     assert state.is_failed()
     target = tmp_path / "data" / "ingested"
@@ -99,11 +101,11 @@ def test_crash_after_copy_then_rerun(prefect_server, tmp_path: Path, monkeypatch
 
     summary = ingest_flow(root=str(tmp_path), min_age_seconds=0, run_pipeline=False)
     assert sorted(summary["pair_ids"]) == sorted(ids.values()) and summary["recovered"] == 2
-    rows = ingest.read_ingested(ingest.IngestPaths.under(tmp_path))
+    rows = read_ingested(IngestPaths.under(tmp_path))
     assert sorted(r["pair_id"] for r in rows) == sorted(ids.values())  # none lost, none twice
     assert len(list((target / "left").iterdir())) == 2
     assert _files(tmp_path / "data" / "inbox") == []
-    reasons = [r["reason"] for r in ingest.read_quarantined(ingest.IngestPaths.under(tmp_path))]
+    reasons = [r["reason"] for r in read_quarantined(IngestPaths.under(tmp_path))]
     assert sum("duplicate" in r for r in reasons) == 2  # only the real duplicate, both sides
 
 
@@ -160,7 +162,7 @@ def test_ingested_pairs_survive_a_lost_disk_through_dvc_push_and_pull(prefect_se
     assert pull.returncode == 0, pull.stdout + pull.stderr
     restored = clone / "data" / "ingested"
     assert {name: (restored / name).read_bytes() for name in before} == before
-    rows = ingest.read_ingested(ingest.IngestPaths.under(clone))
+    rows = read_ingested(IngestPaths.under(clone))
     assert sorted(r["pair_id"] for r in rows) == sorted(ids.values())
 
 
