@@ -186,12 +186,48 @@ stages:
       - ucfnet/data/textures.py
       - ucfnet/data/torch_datasets.py
       - ucfnet/errors.py
-      - ucfnet/io
+      - ucfnet/io/__init__.py
+      - ucfnet/io/atomic.py
+      - ucfnet/io/checkpoints.py
+      - ucfnet/io/checksums.py
+      - ucfnet/io/jsonio.py
+      - ucfnet/io/pixel_limit.py
+      - ucfnet/io/tables.py
       - ucfnet/losses/__init__.py
       - ucfnet/losses/area.py
       - ucfnet/losses/stereo.py
-      - ucfnet/models
-      - ucfnet/runtime
+      - ucfnet/models/__init__.py
+      - ucfnet/models/area/__init__.py
+      - ucfnet/models/area/fold_aspp.py
+      - ucfnet/models/area/gates.py
+      - ucfnet/models/area/network.py
+      - ucfnet/models/conv_blocks.py
+      - ucfnet/models/inputs.py
+      - ucfnet/models/mono.py
+      - ucfnet/models/ops/__init__.py
+      - ucfnet/models/ops/conv3d.py
+      - ucfnet/models/ops/cost_volume.py
+      - ucfnet/models/ops/norm_act.py
+      - ucfnet/models/ops/switch.py
+      - ucfnet/models/resnet.py
+      - ucfnet/models/stereo/__init__.py
+      - ucfnet/models/stereo/aggregation.py
+      - ucfnet/models/stereo/cascade.py
+      - ucfnet/models/stereo/extractor.py
+      - ucfnet/models/stereo/layers.py
+      - ucfnet/models/stereo/network.py
+      - ucfnet/models/stereo/refinement.py
+      - ucfnet/models/stereo/uncertainty.py
+      - ucfnet/runtime/__init__.py
+      - ucfnet/runtime/allocator.py
+      - ucfnet/runtime/datasets.py
+      - ucfnet/runtime/devices.py
+      - ucfnet/runtime/lifetime.py
+      - ucfnet/runtime/paths.py
+      - ucfnet/runtime/precision.py
+      - ucfnet/runtime/resume.py
+      - ucfnet/runtime/seeding.py
+      - ucfnet/runtime/stage.py
       - ucfnet/spec_options.py
       - ucfnet/training/__init__.py
       - ucfnet/training/area.py
@@ -243,12 +279,48 @@ stages:
       - ucfnet/data/specs.py
       - ucfnet/data/torch_datasets.py
       - ucfnet/errors.py
-      - ucfnet/io
+      - ucfnet/io/__init__.py
+      - ucfnet/io/atomic.py
+      - ucfnet/io/checkpoints.py
+      - ucfnet/io/checksums.py
+      - ucfnet/io/jsonio.py
+      - ucfnet/io/pixel_limit.py
+      - ucfnet/io/tables.py
       - ucfnet/losses/__init__.py
       - ucfnet/losses/area.py
       - ucfnet/losses/stereo.py
-      - ucfnet/models
-      - ucfnet/runtime
+      - ucfnet/models/__init__.py
+      - ucfnet/models/area/__init__.py
+      - ucfnet/models/area/fold_aspp.py
+      - ucfnet/models/area/gates.py
+      - ucfnet/models/area/network.py
+      - ucfnet/models/conv_blocks.py
+      - ucfnet/models/inputs.py
+      - ucfnet/models/mono.py
+      - ucfnet/models/ops/__init__.py
+      - ucfnet/models/ops/conv3d.py
+      - ucfnet/models/ops/cost_volume.py
+      - ucfnet/models/ops/norm_act.py
+      - ucfnet/models/ops/switch.py
+      - ucfnet/models/resnet.py
+      - ucfnet/models/stereo/__init__.py
+      - ucfnet/models/stereo/aggregation.py
+      - ucfnet/models/stereo/cascade.py
+      - ucfnet/models/stereo/extractor.py
+      - ucfnet/models/stereo/layers.py
+      - ucfnet/models/stereo/network.py
+      - ucfnet/models/stereo/refinement.py
+      - ucfnet/models/stereo/uncertainty.py
+      - ucfnet/runtime/__init__.py
+      - ucfnet/runtime/allocator.py
+      - ucfnet/runtime/datasets.py
+      - ucfnet/runtime/devices.py
+      - ucfnet/runtime/lifetime.py
+      - ucfnet/runtime/paths.py
+      - ucfnet/runtime/precision.py
+      - ucfnet/runtime/resume.py
+      - ucfnet/runtime/seeding.py
+      - ucfnet/runtime/stage.py
       - ucfnet/spec_options.py
       - ucfnet/training/__init__.py
       - ucfnet/training/area.py
@@ -297,11 +369,45 @@ stages:
         - ucfnet/data/rescale.py
         - ucfnet/data/specs.py
         - ucfnet/errors.py
-        - ucfnet/inference
-        - ucfnet/io
+        - ucfnet/inference/__init__.py
+        - ucfnet/inference/predictor.py
+        - ucfnet/inference/store.py
+        - ucfnet/io/__init__.py
+        - ucfnet/io/atomic.py
+        - ucfnet/io/checkpoints.py
+        - ucfnet/io/checksums.py
+        - ucfnet/io/jsonio.py
+        - ucfnet/io/pixel_limit.py
+        - ucfnet/io/tables.py
         - ucfnet/metrics.py
-        - ucfnet/models
-        - ucfnet/pseudo_labels
+        - ucfnet/models/__init__.py
+        - ucfnet/models/area/__init__.py
+        - ucfnet/models/area/fold_aspp.py
+        - ucfnet/models/area/gates.py
+        - ucfnet/models/area/network.py
+        - ucfnet/models/conv_blocks.py
+        - ucfnet/models/inputs.py
+        - ucfnet/models/mono.py
+        - ucfnet/models/ops/__init__.py
+        - ucfnet/models/ops/conv3d.py
+        - ucfnet/models/ops/cost_volume.py
+        - ucfnet/models/ops/norm_act.py
+        - ucfnet/models/ops/switch.py
+        - ucfnet/models/resnet.py
+        - ucfnet/models/stereo/__init__.py
+        - ucfnet/models/stereo/aggregation.py
+        - ucfnet/models/stereo/cascade.py
+        - ucfnet/models/stereo/extractor.py
+        - ucfnet/models/stereo/layers.py
+        - ucfnet/models/stereo/network.py
+        - ucfnet/models/stereo/refinement.py
+        - ucfnet/models/stereo/uncertainty.py
+        - ucfnet/pseudo_labels/__init__.py
+        - ucfnet/pseudo_labels/classical.py
+        - ucfnet/pseudo_labels/filters.py
+        - ucfnet/pseudo_labels/ledger.py
+        - ucfnet/pseudo_labels/store.py
+        - ucfnet/pseudo_labels/target_checks.py
         - ucfnet/runtime/__init__.py
         - ucfnet/runtime/allocator.py
         - ucfnet/runtime/datasets.py
@@ -416,7 +522,6 @@ stages:
         - ucfnet/inference/store.py
         - ucfnet/io/__init__.py
         - ucfnet/io/atomic.py
-        - ucfnet/io/checksums.py
         - ucfnet/io/jsonio.py
         - ucfnet/io/pixel_limit.py
         - ucfnet/io/tables.py
@@ -473,17 +578,53 @@ stages:
         - ucfnet/errors.py
         - ucfnet/inference/__init__.py
         - ucfnet/inference/store.py
-        - ucfnet/io
+        - ucfnet/io/__init__.py
+        - ucfnet/io/atomic.py
+        - ucfnet/io/checkpoints.py
+        - ucfnet/io/checksums.py
+        - ucfnet/io/jsonio.py
+        - ucfnet/io/pixel_limit.py
+        - ucfnet/io/tables.py
         - ucfnet/losses/__init__.py
         - ucfnet/losses/area.py
         - ucfnet/losses/stereo.py
         - ucfnet/metrics.py
-        - ucfnet/models
+        - ucfnet/models/__init__.py
+        - ucfnet/models/area/__init__.py
+        - ucfnet/models/area/fold_aspp.py
+        - ucfnet/models/area/gates.py
+        - ucfnet/models/area/network.py
+        - ucfnet/models/conv_blocks.py
+        - ucfnet/models/inputs.py
+        - ucfnet/models/mono.py
+        - ucfnet/models/ops/__init__.py
+        - ucfnet/models/ops/conv3d.py
+        - ucfnet/models/ops/cost_volume.py
+        - ucfnet/models/ops/norm_act.py
+        - ucfnet/models/ops/switch.py
+        - ucfnet/models/resnet.py
+        - ucfnet/models/stereo/__init__.py
+        - ucfnet/models/stereo/aggregation.py
+        - ucfnet/models/stereo/cascade.py
+        - ucfnet/models/stereo/extractor.py
+        - ucfnet/models/stereo/layers.py
+        - ucfnet/models/stereo/network.py
+        - ucfnet/models/stereo/refinement.py
+        - ucfnet/models/stereo/uncertainty.py
         - ucfnet/pseudo_labels/__init__.py
         - ucfnet/pseudo_labels/classical.py
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/store.py
-        - ucfnet/runtime
+        - ucfnet/runtime/__init__.py
+        - ucfnet/runtime/allocator.py
+        - ucfnet/runtime/datasets.py
+        - ucfnet/runtime/devices.py
+        - ucfnet/runtime/lifetime.py
+        - ucfnet/runtime/paths.py
+        - ucfnet/runtime/precision.py
+        - ucfnet/runtime/resume.py
+        - ucfnet/runtime/seeding.py
+        - ucfnet/runtime/stage.py
         - ucfnet/spec_options.py
         - ucfnet/training/__init__.py
         - ucfnet/training/area.py
@@ -550,7 +691,11 @@ stages:
       - ucfnet/models/__init__.py
       - ucfnet/models/ops/__init__.py
       - ucfnet/models/ops/switch.py
-      - ucfnet/pseudo_labels
+      - ucfnet/pseudo_labels/__init__.py
+      - ucfnet/pseudo_labels/classical.py
+      - ucfnet/pseudo_labels/filters.py
+      - ucfnet/pseudo_labels/ledger.py
+      - ucfnet/pseudo_labels/store.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/datasets.py
@@ -575,7 +720,9 @@ stages:
           persist: true
 
   mono_train:
-    desc: Train a monocular depth network on the final round's pseudo-labels alone.
+    desc: Predict mono.dataset with the final model, filter those predictions itself (mono.filter; null = the
+      final round's filter), and train a monocular depth network on these labels alone (with mono.compare also
+      on ground truth and on the dense predictions), scored on the held-out pairs.
     cmd: python -m stages.mono_train
     deps:
       - stages/__init__.py
@@ -593,12 +740,47 @@ stages:
       - ucfnet/data/specs.py
       - ucfnet/data/torch_datasets.py
       - ucfnet/errors.py
-      - ucfnet/inference
-      - ucfnet/io
-      - ucfnet/losses
+      - ucfnet/inference/__init__.py
+      - ucfnet/inference/predictor.py
+      - ucfnet/inference/store.py
+      - ucfnet/io/__init__.py
+      - ucfnet/io/atomic.py
+      - ucfnet/io/checkpoints.py
+      - ucfnet/io/checksums.py
+      - ucfnet/io/jsonio.py
+      - ucfnet/io/pixel_limit.py
+      - ucfnet/io/tables.py
+      - ucfnet/losses/__init__.py
+      - ucfnet/losses/area.py
+      - ucfnet/losses/mono.py
+      - ucfnet/losses/stereo.py
       - ucfnet/metrics.py
-      - ucfnet/models
-      - ucfnet/mono
+      - ucfnet/models/__init__.py
+      - ucfnet/models/area/__init__.py
+      - ucfnet/models/area/fold_aspp.py
+      - ucfnet/models/area/gates.py
+      - ucfnet/models/area/network.py
+      - ucfnet/models/conv_blocks.py
+      - ucfnet/models/inputs.py
+      - ucfnet/models/mono.py
+      - ucfnet/models/ops/__init__.py
+      - ucfnet/models/ops/conv3d.py
+      - ucfnet/models/ops/cost_volume.py
+      - ucfnet/models/ops/norm_act.py
+      - ucfnet/models/ops/switch.py
+      - ucfnet/models/resnet.py
+      - ucfnet/models/stereo/__init__.py
+      - ucfnet/models/stereo/aggregation.py
+      - ucfnet/models/stereo/cascade.py
+      - ucfnet/models/stereo/extractor.py
+      - ucfnet/models/stereo/layers.py
+      - ucfnet/models/stereo/network.py
+      - ucfnet/models/stereo/refinement.py
+      - ucfnet/models/stereo/uncertainty.py
+      - ucfnet/mono/__init__.py
+      - ucfnet/mono/depth.py
+      - ucfnet/mono/experiment.py
+      - ucfnet/mono/kinds.py
       - ucfnet/pseudo_labels/__init__.py
       - ucfnet/pseudo_labels/classical.py
       - ucfnet/pseudo_labels/filters.py
@@ -612,7 +794,14 @@ stages:
       - ucfnet/runtime/seeding.py
       - ucfnet/runtime/stage.py
       - ucfnet/spec_options.py
-      - ucfnet/training
+      - ucfnet/training/__init__.py
+      - ucfnet/training/area.py
+      - ucfnet/training/distributed.py
+      - ucfnet/training/engine.py
+      - ucfnet/training/live.py
+      - ucfnet/training/mono.py
+      - ucfnet/training/schedules.py
+      - ucfnet/training/stereo.py
       - data/manifests/targets
       - data/synthetic
       - runs/iterate
@@ -658,10 +847,39 @@ stages:
       - ucfnet/evaluation/sparsification.py
       - ucfnet/evaluation/teacher.py
       - ucfnet/headline.py
-      - ucfnet/inference
-      - ucfnet/io
+      - ucfnet/inference/__init__.py
+      - ucfnet/inference/predictor.py
+      - ucfnet/inference/store.py
+      - ucfnet/io/__init__.py
+      - ucfnet/io/atomic.py
+      - ucfnet/io/checkpoints.py
+      - ucfnet/io/checksums.py
+      - ucfnet/io/jsonio.py
+      - ucfnet/io/pixel_limit.py
+      - ucfnet/io/tables.py
       - ucfnet/metrics.py
-      - ucfnet/models
+      - ucfnet/models/__init__.py
+      - ucfnet/models/area/__init__.py
+      - ucfnet/models/area/fold_aspp.py
+      - ucfnet/models/area/gates.py
+      - ucfnet/models/area/network.py
+      - ucfnet/models/conv_blocks.py
+      - ucfnet/models/inputs.py
+      - ucfnet/models/mono.py
+      - ucfnet/models/ops/__init__.py
+      - ucfnet/models/ops/conv3d.py
+      - ucfnet/models/ops/cost_volume.py
+      - ucfnet/models/ops/norm_act.py
+      - ucfnet/models/ops/switch.py
+      - ucfnet/models/resnet.py
+      - ucfnet/models/stereo/__init__.py
+      - ucfnet/models/stereo/aggregation.py
+      - ucfnet/models/stereo/cascade.py
+      - ucfnet/models/stereo/extractor.py
+      - ucfnet/models/stereo/layers.py
+      - ucfnet/models/stereo/network.py
+      - ucfnet/models/stereo/refinement.py
+      - ucfnet/models/stereo/uncertainty.py
       - ucfnet/pseudo_labels/__init__.py
       - ucfnet/pseudo_labels/classical.py
       - ucfnet/pseudo_labels/filters.py

@@ -1,17 +1,24 @@
-"""Static import closure of each DVC stage's command, and the code deps that cover it.
+"""Static import closure of each DVC stage's command, and the code deps generated from it.
 
 A stage's command is ``python -m stages.NAME``; its closure is every project file (under
 ``ucfnet/``, ``stages/``, ``flows/``) that running it can import: every ``import`` statement of
 every reached file, inside functions too, plus the ``__init__.py`` of each package on the way.
 ``from ucfnet.models import UCFNet`` reaches the module that ``ucfnet.models._LAZY_EXPORTS`` names.
 
-Run it to print, per stage, the files its ``deps`` must cover and the ones ``dvc.yaml`` misses::
+A stage's code deps in ``dvc.yaml`` are exactly its closure, one file a line, sorted: never a
+folder, so a new module re-runs only the stages that import it. The generator lives here, beside
+the closure it writes, so the deps test (``test_stage_deps.py``) and the file cannot disagree.
+After moving or adding code, rewrite every stage's code deps (its other deps and every comment
+stay as they are) with::
 
-    python tests/pipeline/import_closure.py [dvc.yaml]
+    python tests/pipeline/import_closure.py --write [dvc.yaml]
+
+Without ``--write`` it prints the stages whose code deps differ and exits 1 if any does.
 """
 
 from __future__ import annotations
 
+import argparse
 import ast
 import re
 import sys
@@ -112,33 +119,93 @@ def stages_of(dvc_yaml: Path) -> list[StageCode]:
     return result
 
 
-def minimal_cover(root: Path, files: Iterable[Path]) -> list[str]:
-    """The files as dvc.yaml deps: a whole folder where every ``.py`` in it (recursively) is needed."""
-    files = set(files)
-    folders = sorted({parent for f in files for parent in f.parents if parent != Path(".")},
-                     key=lambda p: len(p.parts))
-    chosen: list[Path] = []
-    for folder in folders:
-        if any(c in folder.parents for c in chosen):
+def is_code_dep(dep: str) -> bool:
+    """Whether a dvc.yaml dep is project code (a file or folder under one of :data:`PROJECT_PACKAGES`)."""
+    return Path(dep).parts[0] in PROJECT_PACKAGES
+
+
+def code_deps(closure: Iterable[Path]) -> list[str]:
+    """A closure as dvc.yaml code deps: every file, POSIX paths, sorted."""
+    return sorted(path.as_posix() for path in closure)
+
+
+_STAGE = re.compile(r"^  ([\w-]+):\s*(#.*)?$")
+_DEPS = re.compile(r"^(\s+)deps:\s*(#.*)?$")
+_ITEM = re.compile(r"^(\s*)-\s+([^\s#:]+)")
+
+
+def write_code_deps(text: str, closures: dict[str, Iterable[Path]]) -> str:
+    """``dvc.yaml``'s text with each stage's code deps replaced by its closure (:func:`code_deps`),
+    placed where its first code dep was (first in the list when it had none); every other line, the
+    non-code deps and comments included, is kept as it is."""
+    lines = text.splitlines(keepends=True)
+    out: list[str] = []
+    stage: str | None = None
+    k = 0
+    while k < len(lines):
+        line = lines[k]
+        if (match := _STAGE.match(line)) is not None:
+            stage = match.group(1)
+        deps = _DEPS.match(line)
+        out.append(line)
+        k += 1
+        if deps is None or stage not in closures:
             continue
-        if {p.relative_to(root) for p in (root / folder).rglob("*.py")} <= files:
-            chosen.append(folder)
-    rest = [f for f in files if not any(c in f.parents for c in chosen)]
-    return sorted(str(p) for p in [*chosen, *rest])
+        indent = len(deps.group(1))
+        body = []
+        while k < len(lines) and (not lines[k].strip() or len(lines[k]) - len(lines[k].lstrip()) > indent):
+            body.append(lines[k])
+            k += 1
+        while body and not body[-1].strip():  # the blank line before the next key is not the list's
+            k -= 1
+            body.pop()
+        items = [m for m in (_ITEM.match(item) for item in body) if m is not None]
+        generated = [f"{items[0].group(1) if items else ' ' * (indent + 2)}- {dep}\n"
+                     for dep in code_deps(closures[stage])]
+        if not any(is_code_dep(m.group(2)) for m in items):
+            out.extend(generated)
+        for item in body:
+            if (m := _ITEM.match(item)) is not None and is_code_dep(m.group(2)):
+                out.extend(generated)
+                generated = []
+            else:
+                out.append(item)
+    return "".join(out)
+
+
+def generated_dvc_yaml(dvc_yaml: Path) -> str:
+    """The text ``dvc_yaml`` should have: its own, with every stage's code deps generated."""
+    closures = {stage.name: stage.closure for stage in stages_of(dvc_yaml)}
+    return write_code_deps(dvc_yaml.read_text(encoding="utf-8"), closures)
 
 
 def main(argv: list[str]) -> int:
-    dvc_yaml = Path(argv[0] if argv else "dvc.yaml").resolve()
-    missing_any = False
+    parser = argparse.ArgumentParser(description="Each DVC stage's code deps: its import closure, one file a line.")
+    parser.add_argument("dvc_yaml", nargs="?", default="dvc.yaml", type=Path)
+    parser.add_argument("--write", action="store_true", help="rewrite the code deps in dvc.yaml (else: report)")
+    args = parser.parse_args(argv)
+    dvc_yaml = args.dvc_yaml.resolve()
+    if args.write:
+        text = generated_dvc_yaml(dvc_yaml)
+        changed = text != dvc_yaml.read_text(encoding="utf-8")
+        if changed:
+            dvc_yaml.write_text(text, encoding="utf-8")
+        print(f"{dvc_yaml}: code deps {'rewritten' if changed else 'already generated'}")
+        return 0
+    differs = False
     for stage in stages_of(dvc_yaml):
-        missing = stage.uncovered()
-        missing_any |= bool(missing)
-        print(f"{stage.name} ({stage.module}, {len(stage.closure)} files)")
-        for dep in minimal_cover(dvc_yaml.parent, stage.closure):
-            print(f"  - {dep}")
-        for path in missing:
-            print(f"  MISSING from deps: {path}")
-    return 1 if missing_any else 0
+        listed = [dep for dep in stage.deps if is_code_dep(dep)]
+        wanted = code_deps(stage.closure)
+        if listed != wanted:
+            differs = True
+            print(f"{stage.name} ({stage.module}, {len(stage.closure)} files)")
+            print("".join(f"  + {dep}\n" for dep in wanted if dep not in listed), end="")
+            print("".join(f"  - {dep}\n" for dep in listed if dep not in wanted), end="")
+            if sorted(listed) == wanted:
+                print("  (same files, not sorted)")
+    if differs:
+        print(f"rewrite them: python tests/pipeline/import_closure.py --write {dvc_yaml.name}")
+    return 1 if differs else 0
 
 
 if __name__ == "__main__":
