@@ -82,9 +82,9 @@ def _infer(args: argparse.Namespace) -> None:
 
 def check_scale_fits(pairs: Sequence[StereoPair], what: str) -> None:
     """Refuse a scale at which a pair's image would fall below the network's smallest input
-    (:data:`~ucfnet.data.inbox.MIN_PAIR_SIDE` px a side), in one line naming the smallest scale
+    (:data:`~ucfnet.ingest.validate.MIN_PAIR_SIDE` px a side), in one line naming the smallest scale
     that fits that image."""
-    from ucfnet.data.inbox import MIN_PAIR_SIDE
+    from ucfnet.ingest.validate import MIN_PAIR_SIDE
 
     for pair in pairs:
         side = min(pair.height, pair.width)
