@@ -238,7 +238,8 @@ stages:
       - ucfnet/training/stereo.py
       - data/manifests/source
       - data/synthetic
-      - weights/ucfnet-synthetic-w0.25.pt  # pretrain.init_checkpoint: the shipped pre-trained weights
+      - ${pretrain.init_checkpoint}  # where pre-training starts (pretrain.init_format): the shipped weights,
+                                    # CFNet's checkpoint, or params/from-scratch.txt
     params:
       - common.device
       - common.seed

@@ -59,7 +59,8 @@ pretrain:
   loss_weights: {stage3: 0.5, stage2: 0.7, stage1: 1.0, refined: 1.0}
   checkpoint_every: 100
   num_workers: 0
-  init_checkpoint: null  # a ucfnet checkpoint to start from (ucfnet import-cfnet); not the paper's
+  init_format: scratch  # the paper's: a seeded network (ucfnet or cfnet: start from init_checkpoint; params/cfnet.yaml)
+  init_checkpoint: params/from-scratch.txt  # a DVC dep of pretrain, so a file even from scratch; read by nothing
 
 area_net:
   dataset: synthetic-source

@@ -1,4 +1,5 @@
-"""DVC stage `pretrain`: UCFNet on the source domain — ReLU, then Mish (switch training), then the refinement."""
+"""DVC stage `pretrain`: UCFNet on the source domain — ReLU, then Mish (switch training), then the refinement;
+from a seeded network, a ucfnet checkpoint or CFNet's (``pretrain.init_format``)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from ucfnet.data.generated import GeneratedStereoDataset
 from ucfnet.data.pairs import StereoPair
 from ucfnet.data.synthetic import SyntheticSpec
 from ucfnet.errors import CheckpointError
+from ucfnet.interop.cfnet import convert_cfnet_checkpoint
 from ucfnet.io.checkpoints import load_checkpoint, save_checkpoint
 from ucfnet.io.checksums import file_checksum
 from ucfnet.io.jsonio import write_json
@@ -32,14 +34,18 @@ def training_items(params: Params, pairs: list[StereoPair]) -> Dataset:
 
 
 def initial_model(params: Params) -> UCFNet:
-    """A fresh network (ReLU, for switch training), or the one in ``pretrain.init_checkpoint``,
-    whose architecture must be the ``model`` section's."""
-    model_params, path = params.model, params.pretrain.init_checkpoint
+    """A fresh network (ReLU, for switch training), or the one in ``pretrain.init_checkpoint`` (a
+    ucfnet checkpoint, or CFNet's converted with ``init_format: cfnet``), whose architecture must be
+    the ``model`` section's."""
+    model_params, path = params.model, params.pretrain.init_path
     wanted = {"max_disp": model_params.max_disp, "width": model_params.width,
               "cascade_planes": list(model_params.cascade_planes), "refinement": model_params.refinement}
     if path is None:
         return UCFNet(activation="relu", **wanted)
-    stereo = load_checkpoint(path).stereo
+    if params.pretrain.init_format == "cfnet":
+        stereo = convert_cfnet_checkpoint(path, max_disp=model_params.max_disp).network.train()
+    else:
+        stereo = load_checkpoint(path).stereo
     if not isinstance(stereo, UCFNet):
         raise CheckpointError(f"pretrain.init_checkpoint {path}: it holds no UCFNet stereo network")
     found = {key: list(value) if isinstance(value, tuple) else value
@@ -55,9 +61,12 @@ def initial_model(params: Params) -> UCFNet:
 
 
 def init_steps(params: Params) -> int:
-    """The pre-training steps already in ``pretrain.init_checkpoint`` (its card's; 0 without one)."""
-    path = params.pretrain.init_checkpoint
-    return 0 if path is None else int(load_checkpoint(path).meta.get("steps", 0))
+    """The pre-training steps already in ``pretrain.init_checkpoint`` (its card's; 0 without one, and
+    for CFNet's, whose steps ucfnet does not count)."""
+    path = params.pretrain.init_path
+    if path is None or params.pretrain.init_format == "cfnet":
+        return 0
+    return int(load_checkpoint(path).meta.get("steps", 0))
 
 
 def main() -> None:
@@ -74,13 +83,14 @@ def main() -> None:
                                 train_params.num_workers),
         checkpoint=resume, live_dir=out_dir / "live",
     )
-    before = init_steps(params)
+    before, init = init_steps(params), train_params.init_path
     save_checkpoint(out_dir / "model.pt", stereo=model.cpu(),
-                    meta={"stage": "pretrain", "steps": before + result.global_step})
+                    meta={"stage": "pretrain", "steps": before + result.global_step,
+                          "init_format": train_params.init_format if init else "scratch"})
     write_json(METRICS / "pretrain.json", {
         "steps": result.global_step, "init_steps": before, "final_loss": result.final_loss, "n_pairs": len(pairs),
-        "scenes": train_params.scenes,
-        "init_sha256": None if train_params.init_checkpoint is None else file_checksum(train_params.init_checkpoint),
+        "scenes": train_params.scenes, "init_format": train_params.init_format if init else "scratch",
+        "init_sha256": None if init is None else file_checksum(init),
     })
     finish_training(resume)
 

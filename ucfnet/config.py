@@ -141,9 +141,18 @@ class PretrainParams(Section):
     )
     checkpoint_every: PositiveInt = 200
     num_workers: NonNegativeInt = 0
-    # a ucfnet checkpoint (e.g. from `ucfnet import-cfnet`) to start from instead of random weights;
-    # with every *_epochs 0 it is the pre-trained model as it is (not in the paper)
+    # where pre-training starts: a ucfnet checkpoint, a checkpoint of CFNet's published code (converted
+    # in the stage, as `ucfnet import-cfnet` does), or a seeded network (scratch, the paper's; also
+    # whenever init_checkpoint is null). With every *_epochs 0 the start is the pre-trained model as
+    # it is (not in the paper). dvc.yaml tracks init_checkpoint as a dep, so a DVC profile names a file
+    # even from scratch (params/from-scratch.txt, read by nothing)
+    init_format: Literal["ucfnet", "cfnet", "scratch"] = "ucfnet"
     init_checkpoint: str | None = None
+
+    @property
+    def init_path(self) -> str | None:
+        """The checkpoint pre-training starts from; None from scratch."""
+        return None if self.init_format == "scratch" else self.init_checkpoint
 
     @field_validator("loss_weights")
     @classmethod
@@ -157,8 +166,11 @@ class PretrainParams(Section):
 
     @model_validator(mode="after")
     def _some_training(self) -> PretrainParams:
-        if self.relu_epochs + self.mish_epochs + self.refine_epochs == 0 and self.init_checkpoint is None:
-            raise ValueError("relu_epochs + mish_epochs + refine_epochs must be positive (or set init_checkpoint)")
+        if self.init_format == "cfnet" and self.init_checkpoint is None:
+            raise ValueError("init_format cfnet: set init_checkpoint to the CFNet checkpoint (e.g. sceneflow.ckpt)")
+        if self.relu_epochs + self.mish_epochs + self.refine_epochs == 0 and self.init_path is None:
+            raise ValueError("relu_epochs + mish_epochs + refine_epochs must be positive (or set init_checkpoint"
+                             " and an init_format other than scratch)")
         return self
 
 

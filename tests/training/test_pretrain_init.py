@@ -19,6 +19,8 @@ TINY = Path(__file__).resolve().parents[1] / "fixtures" / "params_tiny.yaml"
 
 def _params(**pretrain: object):
     data = yaml.safe_load(TINY.read_text())
+    if "init_checkpoint" in pretrain:
+        pretrain = {"init_format": "ucfnet", **pretrain}  # the tiny profile pre-trains from scratch
     data["pretrain"].update(pretrain)
     return parse_params(data)
 
@@ -53,6 +55,8 @@ def test_no_training_is_allowed_only_with_an_init_checkpoint() -> None:
     none = {"relu_epochs": 0, "mish_epochs": 0, "refine_epochs": 0}
     with pytest.raises(ConfigError, match="init_checkpoint"):
         _params(**none)
+    with pytest.raises(ConfigError, match="scratch"):
+        _params(init_checkpoint="runs/cfnet.pt", init_format="scratch", **none)
     assert _params(init_checkpoint="runs/cfnet.pt", **none).pretrain.init_checkpoint == "runs/cfnet.pt"
 
 

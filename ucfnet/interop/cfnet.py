@@ -273,6 +273,27 @@ def check_output_path(out: str | os.PathLike[str], source: str | os.PathLike[str
     return out
 
 
+def convert_cfnet_checkpoint(
+    checkpoint: str | os.PathLike[str],
+    *,
+    activation: str = "mish",
+    max_disp: int = DEFAULT_MAX_DISP,
+) -> CFNetImport:
+    """The CFNet checkpoint file ``checkpoint`` converted in memory (what :func:`import_cfnet`
+    writes, and what the ``pretrain`` stage starts from with ``pretrain.init_format: cfnet``), with
+    the file's SHA-256 in its ``meta``.
+
+    Raises:
+        CFNetCheckpointError: ``checkpoint`` is not a CFNet checkpoint.
+        InvalidInputError: ``activation`` is not one of :data:`ACTIVATIONS`.
+    """
+    cfnet_state, extra = read_cfnet_checkpoint(checkpoint)
+    result = convert_cfnet_state(cfnet_state, activation=activation, max_disp=max_disp, source=str(checkpoint))
+    result.sha256 = file_checksum(checkpoint)
+    result.extra.update(extra)
+    return result
+
+
 def import_cfnet(
     checkpoint: str | os.PathLike[str],
     out: str | os.PathLike[str],
@@ -289,13 +310,8 @@ def import_cfnet(
         CFNetCheckpointError: ``checkpoint`` is not a CFNet checkpoint.
         InputFileError: ``out`` is a directory or cannot be written.
     """
-    if activation not in ACTIVATIONS:
-        raise InvalidInputError(f"activation must be one of {ACTIVATIONS}, got {activation!r}")
     out = check_output_path(out, checkpoint)
-    cfnet_state, extra = read_cfnet_checkpoint(checkpoint)
-    result = convert_cfnet_state(cfnet_state, activation=activation, max_disp=max_disp, source=str(checkpoint))
-    result.sha256 = file_checksum(checkpoint)
-    result.extra.update(extra)
+    result = convert_cfnet_checkpoint(checkpoint, activation=activation, max_disp=max_disp)
     try:
         save_checkpoint(out, stereo=result.network, meta=result.meta())
     except OSError as error:
