@@ -63,9 +63,9 @@ pretrain:
   checkpoint_every: 100
   num_workers: 0
   init_checkpoint: weights/ucfnet-synthetic-w0.25.pt  # where pre-training starts: the shipped weights (a DVC
-                        # dep of pretrain, templated in dvc.yaml: a DVC profile names a file)
-  init_format: ucfnet   # what init_checkpoint is: ucfnet, cfnet (CFNet's own checkpoint, converted in this
-                        # stage: params/cfnet.yaml) or scratch (a seeded network, params/paper.yaml)
+                        # dep of pretrain, templated in dvc.yaml: a DVC profile names a file). Unset here,
+                        # pretrain.init_format is ucfnet; cfnet (CFNet's own checkpoint, converted in this
+                        # stage): params/cfnet.yaml; scratch (a seeded network): params/paper.yaml
 
 area_net:
   dataset: synthetic-source
