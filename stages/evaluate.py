@@ -34,7 +34,8 @@ def main() -> None:
         data_root=DATA_ROOT,
         device=params.common.device,
         rounds=[RoundInputs(name, round_dir(name) / "labels", round_dir(name) / "predictions",
-                            METRICS / "rounds" / name / "label_sources.json")
+                            METRICS / "rounds" / name / "label_sources.json",
+                            METRICS / "rounds" / name / "predict.json")
                 for name in params.round_names],
         mono_metrics_path=METRICS / "mono.json",
         exclude_beyond_max_disp=params.evaluate.exclude_beyond_max_disp,

@@ -205,3 +205,13 @@ def test_a_dataset_scale_below_the_network_is_one_line_for_infer_and_evaluate(ch
         assert main([argv[0], "--checkpoint", str(checkpoint), *argv[1:], "--device", "cpu"]) == 2
         _one_error_line(capsys, f"{spec}: the 70x37 image", "the smallest scale for it is 0.8649")
     assert not (tmp_path / "out").exists()
+
+
+def test_scale_auto_is_the_pipeline_s_and_one_line_on_the_command_line(checkpoint: Path, tmp_path: Path,
+                                                                       capsys) -> None:
+    _scene(tmp_path / "mb" / "scene")
+    spec = f"middlebury:{tmp_path / 'mb'}?scale=auto"
+    for argv in (["infer", "--dataset", spec, "--out", str(tmp_path / "out")], ["evaluate", "--dataset", spec]):
+        assert main([argv[0], "--checkpoint", str(checkpoint), *argv[1:], "--device", "cpu"]) == 2
+        _one_error_line(capsys, f"{spec}: scale=auto is chosen by the pipeline", "?scale=0.5")
+    assert not (tmp_path / "out").exists()

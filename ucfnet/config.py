@@ -28,7 +28,7 @@ Fraction = Annotated[float, Field(gt=0, lt=1)]
 CropSize = tuple[PositiveInt, PositiveInt]
 
 
-def _spec_options_valid(spec: str) -> str:
+def _target_spec_valid(spec: str) -> str:
     """A dataset spec whose ``?`` options (scale, unrectified) parse; the spec itself, unchanged."""
     try:
         split_options(spec)
@@ -37,8 +37,18 @@ def _spec_options_valid(spec: str) -> str:
     return spec
 
 
+def _spec_options_valid(spec: str) -> str:
+    """:func:`_target_spec_valid`, less ``scale=auto`` (resolved for the adaptation targets only)."""
+    if split_options(_target_spec_valid(spec))[1].scale is None:
+        raise ValueError(f"dataset spec {spec!r}: scale=auto is chosen for params.yaml's targets only (by the"
+                         " target_manifests stage); give this one a number, e.g. ?scale=0.5")
+    return spec
+
+
 #: a dataset spec (``pairs:DIR?scale=0.5``); its options are checked here, its folder by the stages
 DatasetSpec = Annotated[str, AfterValidator(_spec_options_valid)]
+#: an adaptation target's spec: a :data:`DatasetSpec` that may also say ``?scale=auto``
+TargetSpec = Annotated[str, AfterValidator(_target_spec_valid)]
 
 
 def _increasing(value: tuple[float, ...]) -> tuple[float, ...]:
@@ -292,7 +302,7 @@ class Params(Section):
     area_model: AreaModelParams = Field(default_factory=AreaModelParams)
     pretrain: PretrainParams = Field(default_factory=PretrainParams)
     area_net: AreaNetParams = Field(default_factory=AreaNetParams)
-    targets: list[DatasetSpec] = Field(default_factory=lambda: ["synthetic-target", "middlebury-motorcycle"])
+    targets: list[TargetSpec] = Field(default_factory=lambda: ["synthetic-target", "middlebury-motorcycle"])
     rounds: dict[str, RoundParams]
     iterate: IterateParams = Field(default_factory=IterateParams)
     mono: MonoParams = Field(default_factory=MonoParams)

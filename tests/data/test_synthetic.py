@@ -178,7 +178,7 @@ def test_prepare_builtin_datasets_writes_data_and_manifests(tmp_path):
     assert list(source) == ["synthetic-source"] and source["synthetic-source"].parent.name == "source"
     counts = {name: len(read_manifest(path)) for name, path in manifests.items()}
     assert counts == {"synthetic-source": 3, "synthetic-target": 2, "middlebury-motorcycle": 1,
-                      "synthetic-holdout": 2}
+                      "synthetic-holdout": 2, "pairs:data/ingested": 0}  # a fresh clone's: no pairs yet
     holdout_pairs = resolve_dataset("synthetic-holdout", tmp_path)
     assert all(p.has_gt for p in holdout_pairs) and (tmp_path / "synthetic" / "holdout").is_dir()
     source_pairs = resolve_dataset("synthetic-source", tmp_path)
@@ -241,4 +241,4 @@ def test_a_dataset_named_at_two_scales_has_one_manifest() -> None:
     params = _tiny_params()
     params = params.model_copy(update={"evaluate": params.evaluate.model_copy(
         update={"targets": ["middlebury-motorcycle", "synthetic-target?scale=0.5"]})})
-    assert manifest_specs(params, "targets") == ["synthetic-target", "middlebury-motorcycle"]
+    assert manifest_specs(params, "targets") == ["synthetic-target", "middlebury-motorcycle", "pairs:data/ingested"]

@@ -109,8 +109,9 @@ def test_at_a_fitting_scale_maps_come_back_at_the_camera_resolution(camera, chec
 @pytest.mark.slow
 def test_one_round_of_the_pipeline_adapts_to_the_camera(tmp_path: Path) -> None:
     """The tiny profile with the camera's pairs as a target (pairs:data/ingested, where the ingest
-    flow puts them): refused at scale 1 by predict@r1, adapted at 0.45 by adapt@r1, whose model then
-    writes the camera's uncertainty maps at its own resolution."""
+    flow puts them): refused at scale 1 by predict@r1, adapted by adapt@r1 at the scale ?scale=auto
+    chose (below 1, recorded in predict.json), whose model then writes the camera's uncertainty maps
+    at its own resolution."""
     project = tmp_path / "repo"
     for name in _project_files():
         target = project / name
@@ -133,22 +134,30 @@ def test_one_round_of_the_pipeline_adapts_to_the_camera(tmp_path: Path) -> None:
     output = refused.stdout + refused.stderr
     assert refused.returncode != 0 and "'pairs:data/ingested'" in output and "max_disp = 32" in output, output
     assert "pairs:data/ingested?scale=0." in output
-    use(f"pairs:data/ingested?scale={SCALE}")
+    use("pairs:data/ingested?scale=auto")
     result = run(["dvc", "repro", "adapt@r1"], project)
-    assert {"predict@r1", "filter@r1", "adapt@r1"} <= ran_stages(result.stdout)
+    assert {"target_manifests", "predict@r1", "filter@r1", "adapt@r1"} <= ran_stages(result.stdout)
+    recorded = json.loads((project / "metrics/rounds/r1/predict.json").read_text())["targets"]
+    chosen = recorded["pairs:data/ingested?scale=auto"]
+    assert chosen["n_pairs"] == 3 and 0.3 <= chosen["scale"] <= 0.55, recorded  # the suggestion of the refusal
+    assert f"pairs:data/ingested?scale={chosen['scale']:g}" in output
     listed = run([sys.executable, "-c", (
         "import json; from pathlib import Path; from ucfnet.data.specs import scan_dataset;"
         "from ucfnet.pseudo_labels.store import read_label_table;"
+        "from ucfnet.inference.store import read_prediction_table;"
         "t = read_label_table('runs/rounds/r1/labels/labels.parquet');"
         "paths = dict(zip(t['pair_id'], t['label_path']));"
-        "print(json.dumps([paths[p.pair_id] for p in scan_dataset('pairs:data/ingested', Path('data')).pairs]))")],
+        "predicted = set(read_prediction_table('runs/rounds/r1/predictions')['pair_id']);"
+        "ids = [p.pair_id for p in scan_dataset('pairs:data/ingested', Path('data')).pairs];"
+        "print(json.dumps([paths[i] for i in ids if i in predicted]))")],
         project).stdout
     label_paths = json.loads(listed)
-    assert len(label_paths) == 3
+    assert len(label_paths) == 3  # every camera pair predicted and labelled in round 1
     for name in label_paths:  # labels are stored at the camera's resolution
         assert read_kitti_disparity(project / "runs/rounds/r1/labels" / name).shape == SIZE
     maps = run([sys.executable, "-m", "ucfnet.cli", "infer", "--checkpoint", "runs/rounds/r1/model.pt",
-                "--dataset", f"pairs:data/ingested?scale={SCALE}", "--out", "maps", "--device", "cpu"], project)
+                "--dataset", f"pairs:data/ingested?scale={chosen['scale']:g}", "--out", "maps", "--device", "cpu"],
+               project)
     assert "3 pairs written" in maps.stdout
     record = json.loads((project / "maps" / "infer.json").read_text())
     for entry in record["pair_folders"]:

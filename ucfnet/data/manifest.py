@@ -13,11 +13,10 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from ucfnet.data.pairs import StereoPair
-from ucfnet.io.tables import read_table, write_table
 from ucfnet.errors import InputFileError
+from ucfnet.io.tables import read_table, write_table
 
 MANIFEST_SCHEMA = pa.schema([
     pa.field("pair_id", pa.string(), nullable=False),
@@ -31,6 +30,9 @@ MANIFEST_SCHEMA = pa.schema([
     pa.field("height", pa.int32(), nullable=False),
     pa.field("width", pa.int32(), nullable=False),
     pa.field("has_gt", pa.bool_(), nullable=False),
+    # the scale a ``SPEC?scale=auto`` of this dataset is seen at, chosen once by the target_manifests
+    # stage (:func:`ucfnet.pseudo_labels.target_checks.auto_scale`); null when no spec asks for auto
+    pa.field("auto_scale", pa.float64(), nullable=True),
 ])
 
 REJECTED_SCHEMA = pa.schema([
@@ -67,8 +69,10 @@ def _absolute(text: str | None, base: Path) -> Path | None:
     return path if path.is_absolute() else Path(os.path.normpath(base / path))
 
 
-def write_manifest(pairs: Sequence[StereoPair], path: str | os.PathLike[str]) -> Path:
-    """Write ``pairs`` as a Parquet manifest at ``path`` (atomically); returns the path."""
+def write_manifest(pairs: Sequence[StereoPair], path: str | os.PathLike[str],
+                   auto_scale: float | None = None) -> Path:
+    """Write ``pairs`` as a Parquet manifest at ``path`` (atomically), with the scale ``?scale=auto``
+    resolved to for them (None: not asked); returns the path."""
     path = Path(path)
     base = path.parent
     columns = {
@@ -79,10 +83,20 @@ def write_manifest(pairs: Sequence[StereoPair], path: str | os.PathLike[str]) ->
         "disparity": [_relative(p.disparity, base) for p in pairs],
         "calib": [_relative(p.calib, base) for p in pairs],
         "height": [p.height for p in pairs], "width": [p.width for p in pairs],
-        "has_gt": [p.has_gt for p in pairs],
+        "has_gt": [p.has_gt for p in pairs], "auto_scale": [auto_scale] * len(pairs),
     }
     write_table(pa.Table.from_pydict(columns, schema=MANIFEST_SCHEMA), path)
     return path
+
+
+def read_auto_scale(path: str | os.PathLike[str]) -> float | None:
+    """The scale ``?scale=auto`` resolved to in the manifest at ``path``; None when it holds no pair
+    or was written for no ``scale=auto`` spec."""
+    values = set(read_table(Path(path), MANIFEST_SCHEMA, "ucfnet manifest").column("auto_scale").to_pylist())
+    if len(values) > 1:
+        raise InputFileError(f"{path}: column 'auto_scale' holds several values {sorted(map(str, values))}"
+                             " (expected one a dataset)")
+    return values.pop() if values else None
 
 
 def read_manifest(path: str | os.PathLike[str]) -> list[StereoPair]:

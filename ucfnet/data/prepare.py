@@ -16,16 +16,25 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from ucfnet.config import Params, PrepareParams
 from ucfnet.data.manifest import write_manifest
 from ucfnet.data.motorcycle import prepare_motorcycle
 from ucfnet.data.pairs import StereoPair
-from ucfnet.data.specs import builtin_dir, manifest_path, rejected_path, resolve_dataset, spec_name
-from ucfnet.spec_options import split_options
-from ucfnet.errors import DatasetError
+from ucfnet.data.rescale import check_scale_fits
+from ucfnet.data.specs import (
+    builtin_dir,
+    manifest_path,
+    rejected_path,
+    resolve_dataset,
+    spec_name,
+    with_scale,
+)
 from ucfnet.data.synthetic import SyntheticSpec, generate_from_spec
+from ucfnet.errors import DatasetError
+from ucfnet.spec_options import split_options
 
 log = logging.getLogger("ucfnet.data.prepare")
 
@@ -70,19 +79,37 @@ def manifest_specs(params: Params, group: str) -> list[str]:
     return specs
 
 
-def write_manifests(params: Params, data_root: Path, group: str) -> dict[str, Path]:
+#: how ``?scale=auto`` is resolved: (spec, its pairs at scale 1) → the scale
+AutoScale = Callable[[str, Sequence[StereoPair]], float]
+
+
+def write_manifests(params: Params, data_root: Path, group: str,
+                    auto_scale: AutoScale | None = None) -> dict[str, Path]:
     """One manifest a dataset spec of the group; the mono dataset's last ``mono.test_pairs`` are
     held out (in the ``targets`` group, which holds the mono dataset).
 
+    In the ``targets`` group, a ``pairs:`` adaptation target may hold no pairs yet (a drop folder
+    such as ``data/ingested``), and a target that says ``?scale=auto`` gets its scale from
+    ``auto_scale``, once, kept in its manifest for every stage that reads it.
+
     Returns ``{spec without options: manifest path}``.
     """
+    targets = [split_options(spec) for spec in params.targets] if group == "targets" else []
+    auto = {base for base, options in targets if options.scale is None}
     written = {}
     for spec in manifest_specs(params, group):
         name = spec_name(spec)
-        pairs = resolve_dataset(spec, data_root, rejected_table=rejected_path(name, data_root, group))
+        pairs = resolve_dataset(spec, data_root, rejected_table=rejected_path(name, data_root, group),
+                                allow_empty=any(spec == base for base, _ in targets))
         if group == "targets" and spec == split_options(params.mono.dataset)[0] and params.mono.test_pairs:
             # held out from monocular training, for its evaluation
             pairs = held_out_split(pairs, params.mono.test_pairs)
-        written[spec] = write_manifest(pairs, manifest_path(name, data_root, group))
+        chosen = None
+        if spec in auto and pairs:
+            if auto_scale is None:
+                raise ValueError(f"{spec}: a target with scale=auto needs an auto_scale resolver")
+            chosen = auto_scale(spec, pairs)
+            check_scale_fits(with_scale(pairs, chosen), f"{spec}?scale=auto (chose {chosen:g})")
+        written[spec] = write_manifest(pairs, manifest_path(name, data_root, group), auto_scale=chosen)
         log.info("%s: %d pairs → %s", spec, len(pairs), written[spec])
     return written

@@ -9,10 +9,21 @@ identity everywhere and returns its input unchanged, so unscaled runs are bit-fo
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
 import cv2
 import numpy as np
 
-from ucfnet.errors import InvalidInputError
+from ucfnet.errors import DatasetError, InvalidInputError
+
+if TYPE_CHECKING:
+    from ucfnet.data.pairs import StereoPair
+
+#: the smallest image side the stereo network takes: its coarsest feature level is 1/32 of the
+#: input (cost volumes at 1/8, 1/16 and 1/32), so a side below 32 px has no pixel there
+MIN_INPUT_SIDE = 32
 
 
 def scaled_size(height: int, width: int, scale: float) -> tuple[int, int]:
@@ -20,6 +31,22 @@ def scaled_size(height: int, width: int, scale: float) -> tuple[int, int]:
     if not 0 < scale <= 1:
         raise InvalidInputError(f"scale={scale}: expected 0 < scale <= 1")
     return max(1, round(height * scale)), max(1, round(width * scale))
+
+
+def check_scale_fits(pairs: Sequence[StereoPair], what: str) -> None:
+    """Refuse a scale at which a pair's image would fall below the network's smallest input
+    (:data:`MIN_INPUT_SIDE` px a side): one :class:`DatasetError` that names ``what`` (the spec or
+    the flag), the image and the smallest scale that fits it. The command line and the stages
+    (:mod:`ucfnet.runtime.datasets`) both check with this."""
+    for pair in pairs:
+        side = min(pair.height, pair.width)
+        if pair.scale == 1.0 or side * pair.scale >= MIN_INPUT_SIDE:
+            continue
+        height, width = scaled_size(pair.height, pair.width, pair.scale)
+        fit = (f"the smallest scale for it is {math.ceil(MIN_INPUT_SIDE / side * 1e4) / 1e4:g}"
+               if side >= MIN_INPUT_SIDE else "the image itself is smaller than that")
+        raise DatasetError(f"{what}: the {pair.width}x{pair.height} image {pair.left} would be {width}x{height} px,"
+                           f" below the network's smallest input of {MIN_INPUT_SIDE} px a side; {fit}")
 
 
 def resize_image(image: np.ndarray, scale: float) -> np.ndarray:

@@ -43,8 +43,8 @@ from tqdm import tqdm
 from ucfnet.data.formats import read_disparity
 from ucfnet.data.manifest import RejectedFile, reject, write_rejected
 from ucfnet.data.pairs import SOURCE_DOMAIN, TARGET_DOMAIN, StereoPair, make_pair
-from ucfnet.spec_options import split_options
 from ucfnet.errors import DatasetError, InputFileError
+from ucfnet.spec_options import split_options
 
 log = logging.getLogger(__name__)
 
@@ -70,8 +70,17 @@ LAYOUTS = {
 KNOWN_KINDS = (*LAYOUTS, *BUILTIN_DATASETS)
 
 def with_options(pairs: list[StereoPair], spec: str) -> list[StereoPair]:
-    """``pairs`` carrying the scale ``spec``'s options give (unchanged when it is 1)."""
-    scale = split_options(spec)[1].scale
+    """``pairs`` carrying the scale ``spec``'s options give (unchanged when it is 1); ``scale=auto``,
+    which only the pipeline resolves (:func:`ucfnet.runtime.datasets.dataset_pairs`), is refused."""
+    base, options = split_options(spec)
+    if options.scale is None:
+        raise DatasetError(f"dataset spec {spec!r}: scale=auto is chosen by the pipeline's target_manifests stage"
+                           f" (params.yaml's targets); here give a number, e.g. {base}?scale=0.5")
+    return with_scale(pairs, options.scale)
+
+
+def with_scale(pairs: list[StereoPair], scale: float) -> list[StereoPair]:
+    """``pairs`` seen at ``scale`` (unchanged when it is 1)."""
     return pairs if scale == 1.0 else [replace(pair, scale=scale) for pair in pairs]
 
 
@@ -124,13 +133,15 @@ def rejected_path(name: str, data_root: Path, group: str) -> Path:
     return _group_dir(data_root, group) / f"{name}.rejected.parquet"
 
 
-def resolve_dataset(spec: str, data_root: Path, rejected_table: Path | None = None) -> list[StereoPair]:
+def resolve_dataset(spec: str, data_root: Path, rejected_table: Path | None = None,
+                    allow_empty: bool = False) -> list[StereoPair]:
     """All pairs a spec names (see the module docstring).
 
     Files skipped while scanning unlabelled input are logged and, with ``rejected_table``, written
-    to that Parquet table (always written then, empty when nothing was skipped).
+    to that Parquet table (always written then, empty when nothing was skipped). ``allow_empty``:
+    see :func:`scan_dataset`.
     """
-    result = scan_dataset(spec, data_root)
+    result = scan_dataset(spec, data_root, allow_empty=allow_empty)
     for rejected in result.rejected:
         log.warning("skipped %s: %s", rejected.path, rejected.reason)
     if rejected_table is not None:
@@ -138,18 +149,20 @@ def resolve_dataset(spec: str, data_root: Path, rejected_table: Path | None = No
     return result.pairs
 
 
-def scan_dataset(spec: str, data_root: Path, validate_gt: bool = True) -> ScanResult:
+def scan_dataset(spec: str, data_root: Path, validate_gt: bool = True, allow_empty: bool = False) -> ScanResult:
     """Scan the folder a spec names; ``validate_gt`` also reads every ground truth once.
 
     Raises :class:`DatasetError` for an unknown kind, a missing or empty folder or a wrong layout,
-    and :class:`InputFileError` naming the file for a bad file in a labelled layout. The pairs carry
-    the spec's scale (:func:`with_options`).
+    and :class:`InputFileError` naming the file for a bad file in a labelled layout. With
+    ``allow_empty``, a ``pairs:`` folder that holds no image yet (a drop folder such as
+    ``data/ingested`` before its first ingest) is a dataset of no pairs instead. The pairs carry the
+    spec's scale (:func:`with_options`).
     """
-    result = _scan(spec, data_root, validate_gt)
+    result = _scan(spec, data_root, validate_gt, allow_empty)
     return ScanResult(with_options(result.pairs, spec), result.rejected)
 
 
-def _scan(spec: str, data_root: Path, validate_gt: bool) -> ScanResult:
+def _scan(spec: str, data_root: Path, validate_gt: bool, allow_empty: bool = False) -> ScanResult:
     kind, folder = parse_spec(spec)
     if folder is None:
         # Built-ins are always scanned from their folders, never from a manifest: a persisted
@@ -157,6 +170,9 @@ def _scan(spec: str, data_root: Path, validate_gt: bool) -> ScanResult:
         return ScanResult(scan_builtin_folder(kind, Path(data_root), validate_gt))
     if not folder.is_dir():
         raise DatasetError(f"dataset {spec!r}: folder {folder} not found (expected {LAYOUTS[kind]})")
+    if allow_empty and kind == "pairs" and not _holds_images(folder):
+        log.warning("dataset %r: %s holds no pairs yet; a target with no pairs", spec, folder)
+        return ScanResult([])
     if not any(folder.iterdir()):
         raise DatasetError(f"dataset {spec!r}: folder {folder} is empty (expected {LAYOUTS[kind]})")
     if kind == "pairs":
@@ -304,6 +320,11 @@ def _scan_sceneflow(folder: Path, kind: str) -> list[StereoPair]:
             pairs.append(make_pair(left, right, dataset=kind, domain=_domain(kind), split=split,
                                    disparity=disparity))
     return pairs
+
+
+def _holds_images(folder: Path) -> bool:
+    """Whether a ``pairs:`` folder holds an image file, in it or in its left/ or right/."""
+    return any(_images_by_name(d) for d in (folder, folder / "left", folder / "right") if d.is_dir())
 
 
 def _images_by_name(folder: Path) -> dict[str, Path]:

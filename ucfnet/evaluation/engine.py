@@ -36,6 +36,7 @@ from ucfnet.evaluation.report import (
     pseudo_label_table,
     round_table,
     sparsification_table,
+    target_scale_table,
     threshold_table,
     write_report,
 )
@@ -56,6 +57,7 @@ from ucfnet.io.atomic import atomic_directory, atomic_write_text
 from ucfnet.io.checkpoints import load_checkpoint
 from ucfnet.io.jsonio import write_json
 from ucfnet.metrics import ErrorCounts, error_counts, valid_ground_truth
+from ucfnet.pseudo_labels.ledger import TARGETS_KEY
 from ucfnet.pseudo_labels.store import read_label_table
 from ucfnet.runtime.devices import resolve_device
 
@@ -417,6 +419,9 @@ def run_evaluation(config: EvaluationInputs, out_dir: str | os.PathLike[str]) ->
         sources = _read_label_sources(config.rounds)
         if sources:
             tables.append(label_sources_table(sources))
+        scales = _read_target_scales(config.rounds)
+        if scales:
+            tables.append(target_scale_table(scales))
         tables.append(round_table(iteration_rows, headlines))
         if any(aucs.values()):
             tables.append(sparsification_table(aucs))
@@ -465,6 +470,18 @@ def _read_label_sources(rounds: Sequence[RoundInputs]) -> dict[str, Any]:
     """round → its ``label_sources.json``, for the rounds that have one."""
     return {entry.name: _read_json_object(Path(entry.label_sources_path), "label-source comparison of label_sources@rK")
             for entry in rounds if entry.label_sources_path is not None and Path(entry.label_sources_path).is_file()}
+
+
+def _read_target_scales(rounds: Sequence[RoundInputs]) -> dict[str, Any]:
+    """round → its targets' pairs and scales (``predict.json``'s ``targets``), for the rounds that list them."""
+    scales = {}
+    for entry in rounds:
+        path = entry.predict_metrics_path
+        if path is not None and Path(path).is_file():
+            listed = _read_json_object(Path(path), "round metrics of predict@rK").get(TARGETS_KEY)
+            if isinstance(listed, dict):
+                scales[entry.name] = listed
+    return scales
 
 
 def _read_mono_metrics(path: Path | None) -> dict[str, Any] | None:

@@ -30,13 +30,15 @@ SOURCE_LABELS = {
 
 @dataclass
 class RoundInputs:
-    """One adaptation round: its name, its ``labels.parquet``, its prediction store and its comparison
-    of label sources (``label_sources.json`` of ``label_sources@rK``, :mod:`ucfnet.evaluation.label_sources`)."""
+    """One adaptation round: its name, its ``labels.parquet``, its prediction store, its comparison
+    of label sources (``label_sources.json`` of ``label_sources@rK``, :mod:`ucfnet.evaluation.label_sources`)
+    and its ``predict.json`` (which lists every target's pairs and scale)."""
 
     name: str
     labels_path: Path
     predictions_dir: Path | None = None
     label_sources_path: Path | None = None
+    predict_metrics_path: Path | None = None
 
 
 @dataclass

@@ -210,6 +210,17 @@ def label_sources_table(sources: Mapping[str, Mapping[str, Mapping[str, Any]]]) 
     )
 
 
+def target_scale_table(targets: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> Table:
+    """Each round's adaptation targets: pairs and the scale the network saw them at (``targets``:
+    round → spec → ``{"n_pairs", "scale"}``, the ``targets`` of its ``predict.json``)."""
+    rows = [[round_name, f"`{spec}`", entry.get("n_pairs"), entry.get("scale")]
+            for round_name, specs in targets.items() for spec, entry in specs.items()]
+    return Table("Adaptation targets per round", ["Round", "Target", "Pairs", "Scale"], rows,
+                 "The scale each target's images were resized by before the network saw them: the spec's"
+                 " ?scale=S, or the one ?scale=auto chose from its measured disparity range (the largest at"
+                 " which it fits model.max_disp with 10 % headroom), once, in target_manifests.")
+
+
 def round_table(rows: Sequence[RoundRow], headlines: Mapping[str, str]) -> Table:
     """The iteration table: iteration 0 is the pretrained model, k the model after round k."""
     targets = list(headlines)

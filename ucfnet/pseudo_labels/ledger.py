@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 import pyarrow as pa
@@ -44,6 +45,18 @@ LEDGER_SCHEMA = pa.schema([
     pa.field("model_checksum", pa.string(), nullable=False),
     pa.field("params_hash", pa.string(), nullable=False),
 ])
+
+
+#: the key of predict.json that lists every adaptation target's pairs and scale, beside the
+#: labelled datasets' metrics (no dataset is named so)
+TARGETS_KEY = "targets"
+
+
+def target_scales(pairs_by_spec: Mapping[str, Sequence[StereoPair]]) -> dict[str, dict[str, Any]]:
+    """Per adaptation target spec: its pair count and the scale its pairs are seen at (a
+    ``?scale=auto`` resolved; None for a target with no pair yet), as ``predict@rK`` records them."""
+    return {spec: {"n_pairs": len(pairs), "scale": pairs[0].scale if pairs else None}
+            for spec, pairs in pairs_by_spec.items()}
 
 
 def prediction_metrics(

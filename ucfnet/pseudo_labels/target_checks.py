@@ -66,6 +66,23 @@ def suggested_scale(disparity_px: float, max_disp: float) -> float:
     return min(1.0, max(SCALE_STEP, math.floor(fit / SCALE_STEP + 1e-9) * SCALE_STEP))
 
 
+def auto_scale(spec: str, pairs: Sequence[StereoPair], max_disp: float) -> float:
+    """The scale ``spec?scale=auto`` resolves to (the target_manifests stage asks once, and the
+    manifest keeps it for every stage): the largest at which the estimated range of ``pairs`` (at
+    the input resolution) fits ``max_disp`` with headroom (:func:`suggested_scale`). 1 when there
+    is no pair, or no match to measure (logged)."""
+    estimate = estimate_disparity_range(pairs)
+    if estimate is None:
+        if pairs:
+            log.warning("dataset %r: SGBM found no consistent match; scale=auto keeps scale 1", spec)
+        return 1.0
+    scale = suggested_scale(estimate.disparity_px, max_disp)
+    log.info("dataset %r: scale=auto chose %g (disparities reach %sabout %.0f px, %.0f px at that scale, of"
+             " model.max_disp = %g)", spec, scale, "at least " if estimate.at_search_limit else "",
+             estimate.disparity_px, estimate.disparity_px * scale, max_disp)
+    return scale
+
+
 def _pair_range(pair: StereoPair) -> tuple[float | None, bool]:
     left, right = read_image(pair.left), read_image(pair.right)
     factor = min(1.0, RANGE_WIDTH / left.shape[1])
@@ -108,8 +125,10 @@ def check_disparity_range(
     """Estimate the range of ``spec``'s ``pairs``; raise :class:`DisparityRangeError` when it exceeds
     ``max_disp`` at their scale; log what ``calib.txt`` and a close estimate suggest. ``remedy``
     words the fix for a fitting scale (default: the spec with ``?scale=``)."""
-    base = split_options(spec)[0]
-    scale = pairs[0].scale if pairs else split_options(spec)[1].scale
+    if not pairs:
+        log.info("dataset %r: no pairs yet; its disparity range is not checked", spec)
+        return None
+    base, scale = split_options(spec)[0], pairs[0].scale
     if remedy is None:
         def remedy(fit: float) -> str:
             return f"{base}?scale={fit:g} (in params.yaml's targets and evaluate.targets, or on the command line)"

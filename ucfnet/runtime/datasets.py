@@ -5,21 +5,33 @@ from __future__ import annotations
 from pathlib import Path
 
 from ucfnet.config import Params
-from ucfnet.data.manifest import read_manifest
+from ucfnet.data.manifest import read_auto_scale, read_manifest
 from ucfnet.data.pairs import StereoPair
-from ucfnet.data.specs import manifest_path, spec_name, with_options
+from ucfnet.data.rescale import check_scale_fits
+from ucfnet.data.specs import manifest_path, spec_name, with_scale
 from ucfnet.errors import DatasetError
 from ucfnet.runtime.paths import DATA_ROOT
+from ucfnet.spec_options import split_options
 
 
 def dataset_pairs(spec: str, group: str = "targets", data_root: Path = DATA_ROOT) -> list[StereoPair]:
     """The pairs of a dataset spec, read through the manifest its group's stage wrote
-    (``source_manifests`` or ``target_manifests``), carrying the spec's scale."""
+    (``source_manifests`` or ``target_manifests``), carrying the spec's scale: for ``?scale=auto``
+    the one target_manifests chose and kept in the manifest. A scale at which an image falls below
+    the network's smallest input is one :class:`DatasetError` (the command line's rule)."""
     path = manifest_path(spec_name(spec), data_root, group)
+    stage = "source_manifests" if group == "source" else "target_manifests"
     if not path.is_file():
-        stage = "source_manifests" if group == "source" else "target_manifests"
         raise DatasetError(f"dataset {spec!r} has no manifest at {path}; run `dvc repro {stage}` first")
-    return with_options(read_manifest(path), spec)
+    pairs, scale = read_manifest(path), split_options(spec)[1].scale
+    if scale is None:
+        scale = read_auto_scale(path)
+        if scale is None and pairs:
+            raise DatasetError(f"dataset {spec!r}: its manifest {path} has no scale chosen for scale=auto;"
+                               f" run `dvc repro {stage}` first")
+    pairs = with_scale(pairs, scale or 1.0)
+    check_scale_fits(pairs, spec)
+    return pairs
 
 
 def target_pairs_by_spec(params: Params, data_root: Path = DATA_ROOT) -> dict[str, list[StereoPair]]:
