@@ -6,17 +6,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
-import math
 import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from ucfnet.errors import DatasetError, InputFileError, UCFNetError
-
-if TYPE_CHECKING:
-    from ucfnet.data.pairs import StereoPair
 
 
 def _runtime(args: argparse.Namespace) -> None:
@@ -60,6 +55,7 @@ def _infer(args: argparse.Namespace) -> None:
         _infer_dataset(args)
         return
     from ucfnet.data.pairs import TARGET_DOMAIN, make_pair
+    from ucfnet.data.rescale import check_scale_fits
     from ucfnet.inference.predictor import infer_to_directory
     from ucfnet.io.checkpoints import load_checkpoint
     from ucfnet.pseudo_labels.target_checks import check_disparity_range
@@ -80,29 +76,19 @@ def _infer(args: argparse.Namespace) -> None:
         print(f"{name:>18}: {path}")
 
 
-def check_scale_fits(pairs: Sequence[StereoPair], what: str) -> None:
-    """Refuse a scale at which a pair's image would fall below the network's smallest input
-    (:data:`~ucfnet.ingest.validate.MIN_PAIR_SIDE` px a side), in one line naming the smallest scale
-    that fits that image."""
-    from ucfnet.ingest.validate import MIN_PAIR_SIDE
-
-    for pair in pairs:
-        side = min(pair.height, pair.width)
-        if side * pair.scale >= MIN_PAIR_SIDE:
-            continue
-        seen = f"{max(1, round(pair.width * pair.scale))}x{max(1, round(pair.height * pair.scale))}"
-        fit = (f"the smallest scale for it is {math.ceil(MIN_PAIR_SIDE / side * 1e4) / 1e4:g}"
-               if side >= MIN_PAIR_SIDE else "the image itself is smaller than that")
-        raise InputFileError(f"{what}: the {pair.width}x{pair.height} image {pair.left} would be {seen} px,"
-                             f" below the network's smallest input of {MIN_PAIR_SIDE} px a side; {fit}")
-
-
 def _spec_scale_fits(spec: str, data_root: Path) -> None:
-    """:func:`check_scale_fits` for every pair of a dataset spec that names a ``?scale=``."""
+    """:func:`~ucfnet.data.rescale.check_scale_fits` for every pair of a dataset spec that names a
+    ``?scale=``; ``scale=auto`` (chosen by the pipeline's target_manifests stage) is refused in one line."""
+    from ucfnet.data.rescale import check_scale_fits
     from ucfnet.data.specs import resolve_dataset
     from ucfnet.spec_options import split_options
 
-    if split_options(spec)[1].scale != 1.0:
+    base, options = split_options(spec)
+    if options.scale is None:
+        raise DatasetError(f"{spec}: scale=auto is chosen by the pipeline (params.yaml's targets); on the command"
+                           f" line give a number, e.g. {base}?scale=0.5 (without ?scale= the range check names"
+                           " one that fits)")
+    if options.scale != 1.0:
         check_scale_fits(resolve_dataset(spec, data_root), spec)
 
 
@@ -162,6 +148,13 @@ def _campaign(args: argparse.Namespace) -> None:
     if args.export is not None:
         _output_file(args.export, "--export")
         print(f"EMA weights written to {export_ema(args.dir, args.export)}")
+        return
+    if args.release:
+        from ucfnet.training.release import cut_release
+
+        record = cut_release(args.dir, args.weights_dir, Path("params.yaml"))
+        print(f"released step {record['step']} as {args.weights_dir / record['file']} (SHA-256 {record['sha256']});"
+              f" params.yaml's pretrain.init_checkpoint points at it; `ucfnet results` regenerates its card")
         return
     config = read_config(args.dir) if (args.dir / "config.json").is_file() else None
     eval_sets = config.eval_sets if config is not None else None
@@ -401,6 +394,11 @@ def build_parser() -> argparse.ArgumentParser:
     campaign.add_argument("--no-eval", action="store_true", help="log no zero-shot metrics (a dry run)")
     campaign.add_argument("--export", type=Path, default=None,
                           help="write the EMA network as a checkpoint here instead of training")
+    campaign.add_argument("--release", action="store_true",
+                          help="release the EMA of the committed state as the shipped weights (weights/, the"
+                               " release record, params.yaml's pretrain.init_checkpoint) instead of training")
+    campaign.add_argument("--weights-dir", type=Path, default=Path("weights"),
+                          help="where --release writes the weights and release.json (default: weights)")
     campaign.set_defaults(run=_campaign)
     return parser
 
