@@ -254,6 +254,10 @@ def test_only_new_pairs_are_predicted_when_the_model_is_unchanged(tmp_path):
     assert list(second["pair_id"]) == ["p0", "p1", "p2", "p9"]
     assert second.iloc[:3].drop(columns="npz").equals(first.drop(columns="npz"))  # reused rows as they were
     assert all((out / f"{pair.pair_id}.npz").read_bytes() == before[pair.pair_id] for pair in old)
+    # a pair at another scale (an edited ?scale=, or the one ?scale=auto chose for a grown target) is predicted again
+    CountingStereo.calls = 0
+    third = predict_pairs(model, [dataclasses.replace(old[0], scale=0.5), *old[1:], new], out, reuse_from=out)
+    assert CountingStereo.calls == 1 and list(third["scale"]) == [0.5, 1.0, 1.0, 1.0]
     # a changed model file re-predicts every pair; so does another precision
     CountingStereo.calls = 0
     predict_pairs(_saved(tmp_path, "other.pt", offset=0.5), [*old, new], out, reuse_from=out)

@@ -162,15 +162,18 @@ def predict_pairs(
     prediction store ``out_dir`` (replaced as a whole).
 
     With ``reuse_from`` (an earlier store, often ``out_dir`` itself), a pair that store already
-    holds from the same model file (SHA-256) at the same precision is taken from it, not predicted.
+    holds from the same model file (SHA-256) at the same precision and scale is taken from it, not predicted.
     """
     device = _as_device(device)
     stems = [file_stem(pair.pair_id) for pair in pairs]
     if len(set(stems)) != len(stems):
         raise InputFileError("pair list holds duplicate pair ids; each pair must appear once")
     model_sha256 = file_checksum(checkpoint.path) if checkpoint.path is not None else "unsaved"
-    reusable = {} if reuse_from is None or checkpoint.path is None else \
+    earlier = {} if reuse_from is None or checkpoint.path is None else \
         reusable_rows(reuse_from, model_sha256, precision())
+    # a pair's scale may change (another ?scale=, or the one ?scale=auto chose for new pairs): reuse only at it
+    reusable = {pair.pair_id: earlier[pair.pair_id] for pair in pairs
+                if pair.pair_id in earlier and (earlier[pair.pair_id].get("scale") or 1.0) == pair.scale}
     reused = [pair for pair in pairs if pair.pair_id in reusable]
     if reusable:
         log.info("predict: %d of %d pairs reused from %s (same model %s…, %s)", len(reused), len(pairs),
@@ -195,7 +198,7 @@ def predict_pairs(
                 "sigma_mean": float(prediction.sigma.mean()),
                 "sigma_median": float(np.median(prediction.sigma)),
                 "area_mean": None if prediction.area is None else float(prediction.area.mean()),
-                "seconds": seconds, "model_sha256": model_sha256, "precision": precision(),
+                "seconds": seconds, "model_sha256": model_sha256, "precision": precision(), "scale": pair.scale,
             })
         table = write_rows(rows, PREDICTION_SCHEMA, tmp / PREDICTIONS_TABLE)
     return table.to_pandas()

@@ -43,6 +43,7 @@ PREDICTION_SCHEMA = pa.schema([
     # the key a later run reuses this row by, with the pair id (a content hash of its images)
     pa.field("model_sha256", pa.string(), nullable=False),
     pa.field("precision", pa.string(), nullable=False),
+    pa.field("scale", pa.float64(), nullable=True),  # the pair's scale (null: 1); a row is reused only at it
 ])
 
 # Pair ids become file names; content hashes always match this.
