@@ -47,6 +47,7 @@ stages:
       - ucfnet/data/motorcycle.py
       - ucfnet/data/pairs.py
       - ucfnet/data/prepare.py
+      - ucfnet/data/rescale.py
       - ucfnet/data/specs.py
       - ucfnet/data/synthetic.py
       - ucfnet/data/textures.py
@@ -89,6 +90,8 @@ stages:
       - ucfnet/data/motorcycle.py
       - ucfnet/data/pairs.py
       - ucfnet/data/prepare.py
+      - ucfnet/data/rectification.py
+      - ucfnet/data/rescale.py
       - ucfnet/data/specs.py
       - ucfnet/data/synthetic.py
       - ucfnet/data/textures.py
@@ -100,6 +103,9 @@ stages:
       - ucfnet/models/__init__.py
       - ucfnet/models/ops/__init__.py
       - ucfnet/models/ops/switch.py
+      - ucfnet/pseudo_labels/__init__.py
+      - ucfnet/pseudo_labels/classical.py
+      - ucfnet/pseudo_labels/target_checks.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
@@ -132,6 +138,8 @@ stages:
       - ucfnet/data/motorcycle.py
       - ucfnet/data/pairs.py
       - ucfnet/data/prepare.py
+      - ucfnet/data/rectification.py
+      - ucfnet/data/rescale.py
       - ucfnet/data/specs.py
       - ucfnet/data/synthetic.py
       - ucfnet/data/textures.py
@@ -143,6 +151,9 @@ stages:
       - ucfnet/models/__init__.py
       - ucfnet/models/ops/__init__.py
       - ucfnet/models/ops/switch.py
+      - ucfnet/pseudo_labels/__init__.py
+      - ucfnet/pseudo_labels/classical.py
+      - ucfnet/pseudo_labels/target_checks.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
@@ -154,13 +165,14 @@ stages:
       - ucfnet/spec_options.py
       - data/synthetic
       - data/middlebury-motorcycle
-      - data/ingested            # pairs the Prefect ingest flow accepted (add pairs:data/ingested to targets)
+      - data/ingested            # pairs the Prefect ingest flow accepted (a default target, pairs:data/ingested?scale=auto)
     params:
       - targets
       - evaluate.targets
       - mono.dataset
       - mono.test_pairs
       - common.max_pixels
+      - model.max_disp           # what a target's ?scale=auto is chosen for
     outs:
       - data/manifests/targets:
           persist: true
@@ -186,6 +198,9 @@ stages:
       - ucfnet/data/textures.py
       - ucfnet/data/torch_datasets.py
       - ucfnet/errors.py
+      - ucfnet/interop/__init__.py
+      - ucfnet/interop/cfnet.py
+      - ucfnet/interop/cfnet_layout.py
       - ucfnet/io/__init__.py
       - ucfnet/io/atomic.py
       - ucfnet/io/checkpoints.py
@@ -884,6 +899,7 @@ stages:
       - ucfnet/pseudo_labels/__init__.py
       - ucfnet/pseudo_labels/classical.py
       - ucfnet/pseudo_labels/filters.py
+      - ucfnet/pseudo_labels/ledger.py
       - ucfnet/pseudo_labels/store.py
       - ucfnet/pseudo_labels/target_checks.py
       - ucfnet/runtime/__init__.py
@@ -902,7 +918,7 @@ stages:
       - runs/area_net/model.pt
       - runs/iterate
       - runs/mono
-      - metrics/rounds           # label_sources@rK's label_sources.json (the report's label-source table)
+      - metrics/rounds           # label_sources@rK's label_sources.json, predict@rK's predict.json (label sources, targets' scales)
     params:
       - common.device
       - common.max_pixels

@@ -78,8 +78,10 @@ area_net:
   delta: 1.0
   checkpoint_every: 100
 
-# Targets to adapt to (dataset specs, see README): pooled into one unlabelled target set.
-targets: [synthetic-target, middlebury-motorcycle]
+# Targets to adapt to (dataset specs, see README): pooled into one unlabelled target set. data/ingested holds the
+# pairs the ingest flow accepted (none in a fresh clone: a target with no pairs); scale=auto sees them at the
+# largest scale at which their measured disparity range fits model.max_disp (docs/own-camera.md).
+targets: [synthetic-target, middlebury-motorcycle, "pairs:data/ingested?scale=auto"]
 
 # One entry per round. predict_model predicts the round's labels; init_model is where its training
 # starts (the paper's iteration study fine-tunes the pre-trained model again on the new labels).
@@ -134,8 +136,8 @@ mono:
   silog_lambda: 0.85
   compare: true         # also train on ground truth and on dense predictions (the paper's comparison)
   transductive: true    # also on the held-out images' labels (no ground truth): the paper's "_full" rows
-  filter: null          # the labels' filter and threshold; null = the final round's (sgbm, 1 px). sgbm_area 0.2
-  threshold: null       # did no better (AbsRel 0.53 against dense's 0.49, 9 runs; docs/results.md)
+  filter: null          # the labels' filter and threshold; null = the final round's (today sgbm_area, 0.2; when the
+  threshold: null       # final round was sgbm 1 px, sgbm_area 0.2 did no better: AbsRel 0.53 vs dense 0.49, docs/results.md)
 
 evaluate:
   targets: [synthetic-target, middlebury-motorcycle, synthetic-holdout]

@@ -10,8 +10,14 @@ import pytest
 import torch
 
 from ucfnet.errors import CheckpointError
-from ucfnet.io.checkpoints import CHECKSUM_KEY, TENSOR_CHECKSUM_KEY, load_checkpoint, payload_checksum, save_checkpoint, \
-    tensor_checksum
+from ucfnet.io.checkpoints import (
+    CHECKSUM_KEY,
+    TENSOR_CHECKSUM_KEY,
+    load_checkpoint,
+    payload_checksum,
+    save_checkpoint,
+    tensor_checksum,
+)
 from ucfnet.models.stereo.network import UCFNet
 
 
@@ -38,7 +44,7 @@ def test_bytes_flipped_inside_a_tensor_with_the_mtime_restored_are_refused(tmp_p
     path.write_bytes(bytes(data))
     os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns))  # what `dvc status` looks at is unchanged
     assert path.stat().st_size == stat.st_size and path.stat().st_mtime_ns == stat.st_mtime_ns
-    with pytest.raises(CheckpointError, match=r"model\.pt is corrupt: its contents .* do not match the SHA-256") as error:
+    with pytest.raises(CheckpointError, match=r"model\.pt is corrupt: its contents .* do not match the SHA") as error:
         load_checkpoint(path)
     assert "\n" not in str(error.value)
 

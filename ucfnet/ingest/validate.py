@@ -15,14 +15,11 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ucfnet.data.pairs import TARGET_DOMAIN, make_pair
+from ucfnet.data.rescale import MIN_INPUT_SIDE as MIN_PAIR_SIDE
 from ucfnet.errors import InputFileError
 from ucfnet.ingest.paths import SIDES, IngestPaths
 from ucfnet.ingest.scan import Candidate, FileStamp, Rejection, printable
 from ucfnet.ingest.tables import read_ingested_ids
-
-#: the smallest image side a pair may have: the stereo network's coarsest feature level is 1/32 of
-#: the input (its cost volumes at 1/8, 1/16 and 1/32), so a side below 32 px has no pixel there
-MIN_PAIR_SIDE = 32
 
 
 @dataclass(frozen=True)
