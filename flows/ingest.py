@@ -4,8 +4,9 @@ The steps (recover, scan, validate, commit, quarantine) and their order are :mod
 (:func:`~ucfnet.ingest.run.ingest_inbox`); this thin wrapper runs each as a Prefect task,
 publishes a summary artifact and, when pairs were accepted, starts a new
 adaptation through the pipeline flow. ``pairs:data/ingested?scale=auto`` is one of the default
-``targets`` in params.yaml, so the pipeline adapts to the pairs at a scale chosen for them. When it adds pairs it emits the Prefect event
-:data:`PAIRS_ADDED_EVENT` (resource :func:`dataset_resource_id`), on which prefect.yaml's trigger
+``targets`` in params.yaml, so the pipeline adapts to the pairs at a scale chosen for them. When
+it adds pairs it emits the Prefect event :data:`PAIRS_ADDED_EVENT` (resource
+:func:`dataset_resource_id`), on which prefect.yaml's trigger
 starts the pipeline deployment. Deployed on a schedule by ``flows/serve.py`` or
 ``prefect deploy`` (prefect.yaml); run once with::
 
