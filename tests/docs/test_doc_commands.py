@@ -34,6 +34,15 @@ What a command is checked for (nothing here trains, predicts or starts a server)
 * ``prefect …`` (cyclopts) and ``dask …`` (click): the CLI's parser resolves the command and its
   options. ``torchrun … -m MODULE``: torch's ``torchrun`` parser, and the module exists.
   ``pip install -e ".[EXTRA]"``: the extra is in ``pyproject.toml``.
+* Effects, on every command: a dataset spec (``--dataset``, and every spec of the params in effect:
+  ``targets``, ``evaluate.targets``, ``pretrain.dataset``, ``area_net.dataset``, ``mono.dataset``)
+  names a layout or a built-in dataset of ``ucfnet/data/specs.py`` (a misspelled
+  ``middlebury-motorcyle`` fails). A relative path a command names under one of the repository's
+  top-level folders (``runs/``, ``weights/``, ``data/`` …) is in the repository, or is produced by a
+  stage of ``dvc.yaml`` (its outs, metrics and plots, or inside them), or is written by the command
+  itself or an earlier one of its block (``--out``, ``--out-dir``, ``--json``, ``-o``, ``cp``'s target,
+  ``mkdir``); a path elsewhere (``left.png``, ``out/``, ``/data/SceneFlow``) is the reader's own, and so is a
+  ``data/`` folder no stage writes into (``data/inbox``, ``data/cfnet/sceneflow.ckpt``).
 * Shell plumbing is not this project's interface and is skipped by rule: ``.``/``source``,
   ``cd``, ``cp`` (but see the profile above), ``mkdir``, ``sleep``, ``export``/``NAME=value`` (the
   value is substituted for ``$NAME`` in the block's later commands), ``git``, ``grep``.
@@ -56,6 +65,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
+import functools
 import importlib.util
 import io
 import os
@@ -95,6 +106,7 @@ class Command:
     illustrative: str | None  # the marker's reason, or None
     params_file: str  # the params in effect: params.yaml, or the profile copied over it
     index: int = 1  # the command's place on its line
+    written: tuple[str, ...] = ()  # the paths earlier commands of its block write
 
     @property
     def test_id(self) -> str:
@@ -210,6 +222,24 @@ def expand(token: str, variables: dict[str, str]) -> str:
     return re.sub(r"\$\{?([A-Za-z_][A-Za-z0-9_]*)\}?", lambda m: variables.get(m[1], m[0]), token)
 
 
+#: the flags whose value a command writes
+OUTPUT_FLAGS = {"--out", "--out-dir", "--json", "-o", "--output"}
+
+
+def written_paths(argv: list[str]) -> list[str]:
+    """The paths one command writes: its output flags' values, ``cp``'s target, ``mkdir``'s folders."""
+    if argv[:1] == ["mkdir"]:
+        return [arg for arg in argv[1:] if not arg.startswith("-")]
+    if argv[:1] == ["cp"]:
+        return argv[-1:]
+    out = []
+    for number, arg in enumerate(argv):
+        flag, equals, value = arg.partition("=")
+        if flag in OUTPUT_FLAGS:
+            out += [value] if equals else argv[number + 1:number + 2]
+    return out
+
+
 def collect_document(document: str, markdown: str) -> tuple[list[Command], list[str]]:
     """Every command of one document, and the problems with its fences and markers themselves."""
     commands: list[Command] = []
@@ -231,6 +261,7 @@ def collect_document(document: str, markdown: str) -> tuple[list[Command], list[
             problems.append(f"{document}:{fence.marker_line}: an illustrative marker without its reason")
         variables = {"PWD": str(ROOT)}
         params_file = "params.yaml"
+        written: list[str] = []
         for number, text in logical_lines(fence):
             try:
                 simple = split_commands(OPTIONAL_PART.sub(r"\1", text))
@@ -250,7 +281,8 @@ def collect_document(document: str, markdown: str) -> tuple[list[Command], list[
                     params_file = argv[1]
                 index += 1
                 commands.append(Command(document, number, tuple(argv), text.strip(), fence.marker, params_file,
-                                        index))
+                                        index, tuple(written)))
+                written += written_paths(argv)
     return commands, problems
 
 
@@ -368,6 +400,7 @@ def check_ucfnet(command: Command) -> None:
             split_options(spec)
         except DatasetError as error:
             fail(f"{command.where}: --dataset {spec}: {error}")
+        check_spec_name(command.where, spec, "--dataset")
     checkpoint = getattr(args, "checkpoint", None)
     if checkpoint is not None and Path(checkpoint).parts[:1] == ("weights",):
         assert (ROOT / checkpoint).is_file(), f"{command.where}: --checkpoint {checkpoint} is not in the repository"
@@ -426,10 +459,12 @@ def check_params(command: Command, overrides: list[str], tmp_path: Path) -> None
                 fail(f"{command.where}: DVC refuses -S {' '.join(path_list)} on {in_effect.get(path, path)}:"
                             f" {cause or error}")
             try:
-                load_params(copy)
+                params = load_params(copy)
             except ConfigError as error:
                 text = str(error).replace(str(copy), in_effect.get(path, path))
                 fail(f"{command.where}: {text}\n  (the doc's command: {command.text})")
+            for key, spec in params_specs(params):
+                check_spec_name(command.where, spec, key)
 
 
 def check_dvc(command: Command, tmp_path: Path) -> None:
@@ -605,7 +640,93 @@ def check_torchrun(command: Command) -> None:
         assert (ROOT / args.training_script).is_file(), f"{command.where}: no script {args.training_script}"
 
 
+def check_spec_name(where: str, spec: str, what: str) -> None:
+    """A dataset spec names a layout (``pairs:DIR``) or a built-in dataset."""
+    from ucfnet.data.specs import parse_spec
+    from ucfnet.errors import DatasetError
+    from ucfnet.spec_options import split_options
+
+    try:
+        parse_spec(split_options(spec)[0])
+    except DatasetError as error:
+        fail(f"{where}: {what} {spec}: {error}")
+
+
+def params_specs(params: Any) -> list[tuple[str, str]]:
+    """(key, spec) of every dataset spec of a validated params object."""
+    specs = [(f"targets[{n}]", spec) for n, spec in enumerate(params.targets)]
+    specs += [(f"evaluate.targets[{n}]", spec) for n, spec in enumerate(params.evaluate.targets)]
+    specs += [("pretrain.dataset", params.pretrain.dataset), ("area_net.dataset", params.area_net.dataset)]
+    mono = getattr(params.mono, "dataset", None)
+    return specs + ([("mono.dataset", mono)] if mono else [])
+
+
+@functools.cache
+def repository_paths() -> frozenset[str]:
+    """Every file of the repository (tracked, or new and not ignored) and every folder above one."""
+    listed = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard"], cwd=ROOT,
+                            capture_output=True, text=True, check=True).stdout.split("\n")
+    paths = set()
+    for name in filter(None, listed):
+        parts = Path(name).parts
+        paths.update("/".join(parts[:end]) for end in range(1, len(parts) + 1))
+    return frozenset(paths)
+
+
+@functools.cache
+def stage_outputs() -> tuple[str, ...]:
+    """The outs, metrics and plots of every stage of dvc.yaml (foreach resolved, as DVC resolves it)."""
+    from dvc.repo import Repo
+
+    with Repo(str(ROOT)) as repo:
+        return tuple(sorted({str(out.def_path) for stage in repo.index.stages for out in stage.outs}))
+
+
+def named_paths(argv: tuple[str, ...]) -> list[str]:
+    """The relative paths a command names: tokens with a ``/`` or a file suffix, a spec's folder."""
+    from ucfnet.data.specs import KNOWN_KINDS
+
+    paths = []
+    for token in argv[1:]:
+        value = token.partition("=")[2] if token.startswith("-") else token
+        kind, colon, rest = value.partition(":")
+        if colon and kind in KNOWN_KINDS:
+            value = rest
+        value = value.partition("?")[0]
+        if (not value or value.startswith(("-", "/", "~")) or "://" in value or ":" in value
+                or re.search(r"[$*{}<>\[\]]", value)):
+            continue
+        if "/" in value or Path(value).suffix in PATH_SUFFIXES:
+            paths.append(value)
+    return paths
+
+
+def check_named_files(command: Command) -> None:
+    """Each repository path a command names exists, or a stage or an earlier command writes it."""
+    outputs = stage_outputs()
+    top = {path for path in repository_paths() if "/" not in path} | {Path(out).parts[0] for out in outputs}
+    written = {path.rstrip("/") for path in (*command.written, *written_paths(list(command.argv)))}
+    data_outputs = {Path(out).parts[1] for out in outputs if Path(out).parts[0] == "data" and len(Path(out).parts) > 1}
+    for raw in named_paths(command.argv):
+        path = Path(raw).as_posix().removeprefix("./").rstrip("/")
+        parts = Path(path).parts
+        if not parts or parts[0] not in top or path in repository_paths():
+            continue  # the reader's own path, or one in the repository
+        if any(path == out or path.startswith(out + "/") for out in (*outputs, *written)):
+            continue
+        if parts[0] == "data" and (len(parts) < 2 or parts[1] not in data_outputs):
+            continue  # the reader's data (data/inbox, data/cfnet): no stage writes there
+        fail(f"{command.where}: `{raw}` is not in the repository, not written by a stage of dvc.yaml, nor by an"
+             f" earlier command of its block ({command.text})")
+
+
 def check_command(command: Command, tmp_path: Path) -> None:
+    """The program's own check, then the paths the command names."""
+    check_program(command, tmp_path)
+    check_named_files(command)
+
+
+def check_program(command: Command, tmp_path: Path) -> None:
     program = command.argv[0]
     if program in PLUMBING:
         if program == "cp" and command.argv[-1] == "params.yaml":
@@ -677,6 +798,10 @@ WRONG = [
     ('pip install -e ".[gpu]"', "no extra [gpu]"),
     ("torchrun --nproc_per_node 2 -m stages.no_such_stage", "no module"),
     ("make all", "no check for `make`"),
+    ("ucfnet evaluate --checkpoint m.pt --dataset middlebury-motorcyle", "middlebury-motorcyle"),
+    ("dvc exp run -S targets=[middlebury-motorcyle]", "targets[0] middlebury-motorcyle"),
+    ("ucfnet infer --checkpoint runs/no_such_stage/model.pt left.png right.png --out out/", "not written by a stage"),
+    ("cp weights/missing.pt here.pt", "not in the repository"),
 ]
 
 
@@ -731,3 +856,13 @@ def test_markers_and_lines_are_read() -> None:
         "sample.md:22: a command in an untagged block: tag it bash or console to have it checked, text if it is a"
         " listing (python benchmarks/forward.py)",
     ]
+
+
+def test_a_path_an_earlier_command_of_the_block_writes_may_be_named() -> None:
+    block = ("```bash\nucfnet import-cfnet data/cfnet/sceneflow.ckpt --out runs/cfnet.pt\n"
+             "ucfnet infer --checkpoint runs/cfnet.pt left.png right.png --out maps/\n```\n")
+    commands, _ = collect_document("sample.md", block)
+    assert commands[1].written == ("runs/cfnet.pt",)
+    check_named_files(commands[1])
+    with pytest.raises(pytest.fail.Exception, match=r"runs/cfnet\.pt"):
+        check_named_files(dataclasses.replace(commands[1], written=()))
