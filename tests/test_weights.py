@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -29,7 +30,21 @@ def test_the_default_starts_from_the_shipped_weights_and_dvc_tracks_them():
     path = params["pretrain"]["init_checkpoint"]
     assert path.startswith("weights/") and (ROOT / path).is_file()
     stage = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["pretrain"]
-    assert path in stage["deps"]
+    assert "${pretrain.init_checkpoint}" in stage["deps"]  # DVC resolves it from params.yaml
+    lock = yaml.safe_load((ROOT / "dvc.lock").read_text())["stages"]["pretrain"]
+    assert path in {dep["path"] for dep in lock["deps"]}
+
+
+def test_the_shipped_weights_are_the_release_of_the_campaign_at_its_logged_step():
+    release = json.loads((ROOT / "weights" / "release.json").read_text())
+    assert _shipped().name == release["file"] and f"step{release['step']:05d}" in release["file"]
+    assert file_checksum(_shipped()) == release["sha256"]
+    meta = load_checkpoint(_shipped()).meta
+    assert meta["stage"] == "campaign-release" and meta["campaign_step"] == release["step"]
+    lines = [json.loads(line) for line in (ROOT / "weights/campaign/log.jsonl").read_text().splitlines()]
+    logged = next(line for line in lines if line["step"] == release["step"])
+    assert release["zero_shot"] == logged["ema"] == meta["zero_shot"]
+    assert torch.load(_shipped(), weights_only=True)["payload_sha256"]  # the whole payload is checked on load
 
 
 def test_the_card_names_the_files_sha256():
