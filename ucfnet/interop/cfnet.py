@@ -22,7 +22,7 @@ import torch
 from ucfnet.errors import CheckpointError, InputFileError, InvalidInputError
 from ucfnet.interop import cfnet_layout as layout
 from ucfnet.io.checkpoints import FORMAT as UCFNET_FORMAT
-from ucfnet.io.checkpoints import save_checkpoint
+from ucfnet.io.checkpoints import load_failure, save_checkpoint
 from ucfnet.io.checksums import file_checksum
 from ucfnet.models.stereo.layers import ACTIVATIONS
 from ucfnet.models.stereo.network import UCFNet
@@ -84,16 +84,6 @@ class CFNetImport:
         }
 
 
-def _first_line(error: BaseException) -> str:
-    """The most telling line of an exception message (torch's refusals span several)."""
-    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
-    for line in lines:
-        if "GLOBAL" in line:
-            return line
-    text = lines[0] if lines else ""
-    return f"{type(error).__name__}: {text}" if len(text) < 40 else text
-
-
 def _shape(tensor: torch.Tensor) -> str:
     return "x".join(map(str, tensor.shape)) or "scalar"
 
@@ -115,7 +105,7 @@ def read_cfnet_checkpoint(path: str | os.PathLike[str]) -> tuple[dict[str, torch
     except Exception as error:
         raise CFNetCheckpointError(
             f"{path}: not a CFNet checkpoint: it could not be read by torch.load(weights_only=True)"
-            f" ({_first_line(error)})"
+            f" ({load_failure(error)})"
         ) from error
     if isinstance(payload, Mapping) and payload.get("format") == UCFNET_FORMAT:
         raise CFNetCheckpointError(f"{path}: this is a ucfnet checkpoint already, not a CFNet one")

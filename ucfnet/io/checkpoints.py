@@ -208,7 +208,7 @@ def read_checkpoint_payload(path: str | os.PathLike[str]) -> dict[str, Any]:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
-        raise CheckpointError(f"checkpoint {path} is not a ucfnet checkpoint: {_load_failure(exc)}") from exc
+        raise CheckpointError(f"checkpoint {path} is not a ucfnet checkpoint: {load_failure(exc)}") from exc
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"checkpoint {path} is not a ucfnet checkpoint (no '{FORMAT}' header)")
     if payload.get("version") != VERSION:
@@ -232,14 +232,17 @@ def check_payload(payload: dict[str, Any], path: Path) -> None:
                               " with (restore it, e.g. with `dvc checkout`, or re-create it)")
 
 
-def _load_failure(exc: Exception) -> str:
+def load_failure(exc: BaseException) -> str:
     """Why torch.load refused a file, on one line and without its advice to unpickle it
-    (``weights_only=False`` would run whatever code the file holds)."""
-    text = str(exc)
+    (``weights_only=False`` would run whatever code the file holds): the object it names, if any."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    text = " ".join(lines)
     if "weights_only" in text or "Unsupported global" in text or "Weights only load failed" in text:
-        return "it holds Python objects that a safe (weights-only) load never unpickles"
-    first = text.strip().splitlines()[0] if text.strip() else type(exc).__name__
-    return first[:200]
+        named = next((line for line in lines if "GLOBAL" in line), None)
+        return ("it holds Python objects that a safe (weights-only) load never unpickles"
+                + (f" ({named[:160]})" if named else "") + "; a damaged file reads so too")
+    first = lines[0] if lines else ""
+    return (f"{type(exc).__name__}: {first}" if len(first) < 40 else first)[:200]
 
 
 def load_checkpoint(path: str | os.PathLike[str], device: torch.device | str = "cpu") -> Checkpoint:
