@@ -88,8 +88,9 @@ def test_an_unknown_block_is_an_error(tmp_path, capsys):
 
 def test_committed_seeds_are_the_committed_default():
     """The default's experiments in metrics/seeds.json ran today's params.yaml (but their seed and
-    thread count), every other variant differs from it only in the rounds, and the seed of the
-    committed run reproduces metrics/evaluate.json."""
+    thread count), every other variant differs from it only in the rounds or is of an earlier start
+    (its `pretrain.init_checkpoint`, and the targets of then), and the seed of the committed run
+    reproduces metrics/evaluate.json."""
     seeds_path = ROOT / SOURCES["seeds"]
     if not seeds_path.exists():
         pytest.skip("no metrics/seeds.json committed")
@@ -103,6 +104,8 @@ def test_committed_seeds_are_the_committed_default():
                   if params.get(k) != experiment["params"].get(k)} - NOT_A_VARIANT
         if experiment["variant"] == default:
             assert not differ, f"{experiment['name']} ran other params: {sorted(differ)}"
+        elif "pretrain.init_checkpoint" in differ:  # labelled with its start in the comparison table
+            assert differ <= {"pretrain.init_checkpoint", "targets"} | {k for k in differ if k.startswith("rounds.")}
         else:
             assert differ and all(k.startswith("rounds.") for k in differ), (experiment["name"], sorted(differ))
     evaluate = json.loads((ROOT / "metrics/evaluate.json").read_text())
@@ -111,3 +114,16 @@ def test_committed_seeds_are_the_committed_default():
             name = f"eval/{target}/{model}/d1_all"
             committed = per_seed(seeds, default, name)[params[SEED_KEY]]
             assert committed == pytest.approx(values["d1_all"], abs=1e-9), name
+
+
+def test_a_variant_of_another_start_says_so_in_the_comparison():
+    from ucfnet.evaluation.results_tables import variant_name
+
+    def experiment(variant: str, start: str) -> dict:
+        return {"variant": variant, "params": {"pretrain.init_checkpoint": start, "rounds.r1.filter": "sgbm",
+                                               "rounds.r1.threshold": 1.0, "rounds.r1.init_model": "a"}}
+
+    payload = {"experiments": [experiment("new", "weights/new.pt"), experiment("old", "weights/old.pt")]}
+    assert variant_name(payload, "old", "weights/new.pt") == (
+        "r1 `sgbm` t = 1.0, from `weights/old.pt`, not the default's start")
+    assert variant_name(payload, "new", "weights/new.pt") == "r1 `sgbm` t = 1.0"

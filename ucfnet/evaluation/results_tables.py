@@ -242,13 +242,20 @@ def _paired(first: Mapping[Any, float], second: Mapping[Any, float]) -> str:
     return f"{statistics.fmean(differences):+.2f} ± {statistics.stdev(differences):.2f} ({len(differences)} seeds)"
 
 
-def variant_name(payload: Mapping[str, Any], variant: str) -> str:
+def _variant_params(payload: Mapping[str, Any], variant: str | None) -> Mapping[str, Any]:
+    return next((e.get("params") or {} for e in payload.get("experiments") or [] if e.get("variant") == variant), {})
+
+
+def variant_name(payload: Mapping[str, Any], variant: str, default_start: str | None = None) -> str:
     """What a variant of a seeds file does to the rounds, said from its params: each round's label
-    filter and threshold, where round 2 starts, and whether the area net is adapted."""
-    params = next((e.get("params") or {} for e in payload.get("experiments") or [] if e.get("variant") == variant), {})
+    filter and threshold, where round 2 starts, whether the area net is adapted, and the weights it
+    starts from where they are not ``default_start`` (the default's ``pretrain.init_checkpoint``)."""
+    params = _variant_params(payload, variant)
+    start = params.get("pretrain.init_checkpoint")
+    origin = [] if default_start is None or start == default_start else [f"from `{start}`, not the default's start"]
     rounds = sorted({key.split(".")[1] for key in params if key.startswith("rounds.")})
     if not rounds:
-        return f"`{variant}`"
+        return ", ".join([f"`{variant}`", *origin])
 
     def of(name: str, key: str) -> Any:
         return params.get(f"rounds.{name}.{key}")
@@ -264,7 +271,7 @@ def variant_name(payload: Mapping[str, Any], variant: str) -> str:
     adapted = [f"{name} {of(name, 'area_epochs')}" for name in rounds if of(name, "area_epochs")]
     if adapted:
         parts.append(f"area net adapted ({', '.join(adapted)} epochs)")
-    return ", ".join(parts)
+    return ", ".join(parts + origin)
 
 
 def comparison_table(sources: Sources) -> str:
@@ -275,6 +282,7 @@ def comparison_table(sources: Sources) -> str:
     if default is None:
         return "No seeds of the default committed: nothing to compare."
     final = sources.iterate.get("final_round") or list(sources.params["rounds"])[-1]
+    start = _variant_params(sources.seeds, default).get("pretrain.init_checkpoint")
     rows = []
     for other in (v for v in variants if v != default):
         for target in _targets(sources):
@@ -282,7 +290,7 @@ def comparison_table(sources: Sources) -> str:
             figure = f"eval/{target}/{final}/{metric}"
             mine, theirs = per_seed(sources.seeds, default, figure), per_seed(sources.seeds, other, figure)
             rows.append([f"final model, {TARGET_LABELS.get(target, target)} {METRIC_NAMES[metric]}",
-                         variant_name(sources.seeds, other),
+                         variant_name(sources.seeds, other, start),
                          _spread(_default_variant(sources), figure), _spread(sources.seeds["variants"][other], figure),
                          _paired(mine, theirs)])
     mono = [per_seed(sources.seeds, default, f"mono/{kind}/abs_rel") for kind in ("pseudo_label", "ground_truth")]
