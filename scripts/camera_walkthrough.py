@@ -47,7 +47,8 @@ from ucfnet.data.synthetic import generate_synthetic_domain
 from ucfnet.io.jsonio import write_json
 
 REPO = Path(__file__).resolve().parents[1]
-WEIGHTS = "weights/ucfnet-synthetic-w0.25.pt"
+#: the shipped weights: where the default's pre-training starts (params.yaml, their one home)
+WEIGHTS = yaml.safe_load((REPO / "params.yaml").read_text())["pretrain"]["init_checkpoint"]
 #: rows × columns of the camera, and its disparity range (px)
 SIZE = (1110, 1280)
 DISPARITIES = (40.0, 210.0)
