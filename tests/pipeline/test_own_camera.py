@@ -1,6 +1,7 @@
 """docs/own-camera.md as a test: camera pairs whose disparities exceed the network's range, seen at a
-scale that fits, through `ucfnet infer --dataset`, `ucfnet evaluate` and one round of the pipeline;
-the same pairs at scale 1 are refused with the range check's message.
+scale that fits, through `ucfnet infer --dataset` and `ucfnet evaluate`; the same pairs at scale 1
+are refused with the range check's message. And issue 46's new camera: pairs dropped into data/inbox
+are ingested and adapted to by one round of the pipeline, at the scale ?scale=auto chooses.
 
 The camera: Middlebury-layout pairs of 160x320 with disparities of 25-60 px (``middlebury:DIR``,
 ground truth and calib.txt beside them) and the same images as ``pairs:DIR`` (left/ and right/), for
@@ -106,41 +107,43 @@ def test_at_a_fitting_scale_maps_come_back_at_the_camera_resolution(camera, chec
     assert metrics["n_pairs"] == 3 and 0 <= metrics["bad2"] <= 100
 
 
+#: the new camera of issue 46: four pairs whose disparities reach about 1.35 x max_disp at scale 1
+NEW_CAMERA_PAIRS, NEW_CAMERA_REACH = 4, 1.35 * MAX_DISP
+
+
 @pytest.mark.slow
-def test_one_round_of_the_pipeline_adapts_to_the_camera(tmp_path: Path) -> None:
-    """The tiny profile with the camera's pairs as a target (pairs:data/ingested, where the ingest
-    flow puts them): refused at scale 1 by predict@r1, adapted by adapt@r1 at the scale ?scale=auto
-    chose (below 1, recorded in predict.json), whose model then writes the camera's uncertainty maps
-    at its own resolution."""
+def test_pairs_dropped_in_the_inbox_are_ingested_and_adapted_to_with_no_edit(tmp_path: Path) -> None:
+    """A new camera's pairs (disparities up to 1.35 x max_disp) dropped into data/inbox: the ingest
+    moves them to data/ingested, and `dvc repro` of the tiny profile as it is (its targets hold
+    pairs:data/ingested?scale=auto) adapts to them at the scale auto chose (below 1, recorded in
+    predict.json); every pair is predicted and labelled in round 1, and round 1's model writes the
+    camera's uncertainty maps at its own resolution. The same pairs at scale 1 are refused."""
     project = tmp_path / "repo"
     for name in _project_files():
         target = project / name
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(ROOT / name, target)
-    _, cam = _camera(tmp_path / "camera")
-    for side in ("left", "right"):
-        shutil.copytree(cam / side, project / "data" / "ingested" / side)
-    params = yaml.safe_load(TINY.read_text())
-
-    def use(spec: str) -> None:
-        params["targets"] = ["synthetic-target", spec]
-        (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-
-    use("pairs:data/ingested")
+    shutil.copy2(TINY, project / "params.yaml")  # the tiny profile as it is: its targets hold the ingested pairs
+    scenes = generate_synthetic_domain(tmp_path / "camera", "target", NEW_CAMERA_PAIRS, *SIZE,
+                                       max_disparity=NEW_CAMERA_REACH, min_disparity=12.0, seed=11)
+    for side, name in (("left", "im0.png"), ("right", "im1.png")):
+        (project / "data" / "inbox" / side).mkdir(parents=True)
+        for index, scene in enumerate(scenes):
+            shutil.copy2(scene / name, project / "data" / "inbox" / side / f"frame{index:03d}.png")
     run(["git", "init", "-q"], project)
     run(["git", "add", "-A"], project)
-    run(["git", "commit", "-qm", "tiny profile, camera pairs"], project)
-    refused = run(["dvc", "repro", "predict@r1"], project, check=False)
-    output = refused.stdout + refused.stderr
-    assert refused.returncode != 0 and "'pairs:data/ingested'" in output and "max_disp = 32" in output, output
-    assert "pairs:data/ingested?scale=0." in output
-    use("pairs:data/ingested?scale=auto")
+    run(["git", "commit", "-qm", "tiny profile, camera pairs in the inbox"], project)
+    ingest = run([sys.executable, "-c", (
+        "from ucfnet.ingest.paths import IngestPaths; from ucfnet.ingest.run import ingest_inbox;"
+        "print(len(ingest_inbox(IngestPaths.under('.'), min_age_seconds=0).accepted))")], project)
+    assert ingest.stdout.split()[-1] == str(NEW_CAMERA_PAIRS)
     result = run(["dvc", "repro", "adapt@r1"], project)
     assert {"target_manifests", "predict@r1", "filter@r1", "adapt@r1"} <= ran_stages(result.stdout)
     recorded = json.loads((project / "metrics/rounds/r1/predict.json").read_text())["targets"]
     chosen = recorded["pairs:data/ingested?scale=auto"]
-    assert chosen["n_pairs"] == 3 and 0.3 <= chosen["scale"] <= 0.55, recorded  # the suggestion of the refusal
-    assert f"pairs:data/ingested?scale={chosen['scale']:g}" in output
+    assert chosen["n_pairs"] == NEW_CAMERA_PAIRS and 0.4 <= chosen["scale"] < MAX_DISP / NEW_CAMERA_REACH, recorded
+    report = (project / "docs/report/report.md")
+    assert not report.exists() or "data/ingested" in report.read_text()
     listed = run([sys.executable, "-c", (
         "import json; from pathlib import Path; from ucfnet.data.specs import scan_dataset;"
         "from ucfnet.pseudo_labels.store import read_label_table;"
@@ -152,13 +155,20 @@ def test_one_round_of_the_pipeline_adapts_to_the_camera(tmp_path: Path) -> None:
         "print(json.dumps([paths[i] for i in ids if i in predicted]))")],
         project).stdout
     label_paths = json.loads(listed)
-    assert len(label_paths) == 3  # every camera pair predicted and labelled in round 1
+    assert len(label_paths) == NEW_CAMERA_PAIRS  # every camera pair predicted and labelled in round 1
     for name in label_paths:  # labels are stored at the camera's resolution
         assert read_kitti_disparity(project / "runs/rounds/r1/labels" / name).shape == SIZE
     maps = run([sys.executable, "-m", "ucfnet.cli", "infer", "--checkpoint", "runs/rounds/r1/model.pt",
                 "--dataset", f"pairs:data/ingested?scale={chosen['scale']:g}", "--out", "maps", "--device", "cpu"],
                project)
-    assert "3 pairs written" in maps.stdout
+    assert f"{NEW_CAMERA_PAIRS} pairs written" in maps.stdout
     record = json.loads((project / "maps" / "infer.json").read_text())
     for entry in record["pair_folders"]:
         assert read_pfm(project / "maps" / entry["folder"] / "uncertainty_area.pfm").shape == SIZE
+    params = yaml.safe_load((project / "params.yaml").read_text())
+    params["targets"] = [t.replace("pairs:data/ingested?scale=auto", "pairs:data/ingested") for t in params["targets"]]
+    (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    refused = run(["dvc", "repro", "predict@r1"], project, check=False)
+    output = refused.stdout + refused.stderr
+    assert refused.returncode != 0 and "'pairs:data/ingested'" in output and "max_disp = 32" in output, output
+    assert "pairs:data/ingested?scale=0." in output
