@@ -72,8 +72,9 @@ area_net:
   delta: 1.0
   checkpoint_every: 100
 
-# Targets to adapt to (dataset specs, see README): pooled into one unlabelled target set.
-targets: [synthetic-target, middlebury-motorcycle]
+# Targets to adapt to (dataset specs, see README): pooled into one unlabelled target set; data/ingested holds the
+# pairs the ingest flow accepted (none in a fresh clone), seen at the scale ?scale=auto chooses, as in params.yaml.
+targets: [synthetic-target, middlebury-motorcycle, "pairs:data/ingested?scale=auto"]
 
 # One entry per round. predict_model predicts the round's labels; init_model is where its training
 # starts (the paper's iteration study fine-tunes the pre-trained model again on the new labels).

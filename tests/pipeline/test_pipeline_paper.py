@@ -75,8 +75,9 @@ def test_the_shrunk_profile_keeps_every_method_key_of_the_paper():
     assert shrunk["rounds"]["r2"]["init_model"] == "runs/area_net/model.pt"
     assert shrunk["rounds"]["r2"]["predict_model"] == "runs/rounds/r1/model.pt"
     assert shrunk["model"]["pixel_uncertainty"] == "final_stage"
-    assert shrunk["pretrain"]["init_checkpoint"] is None
-    assert [split_options(spec)[0] for spec in shrunk["targets"]] == paper["targets"]
+    assert shrunk["pretrain"]["init_format"] == "scratch"  # from a seeded network (DVC cannot template a null dep)
+    assert [split_options(spec)[0] for spec in shrunk["targets"]] == [split_options(spec)[0]
+                                                                        for spec in paper["targets"]]
     assert [split_options(spec)[0] for spec in shrunk["evaluate"]["targets"]] == paper["evaluate"]["targets"]
 
 
