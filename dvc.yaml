@@ -586,6 +586,7 @@ stages:
         - ucfnet/data/augment.py
         - ucfnet/data/formats.py
         - ucfnet/data/manifest.py
+        - ucfnet/data/mixing.py
         - ucfnet/data/pairs.py
         - ucfnet/data/rescale.py
         - ucfnet/data/sampling.py
@@ -650,6 +651,7 @@ stages:
         - ucfnet/training/schedules.py
         - ucfnet/training/stereo.py
         - data/manifests/targets
+        - data/manifests/source   # the source crops a round mixes in (source_fraction)
         - data/synthetic
         - data/middlebury-motorcycle
         - runs/rounds/${key}/labels
@@ -669,6 +671,10 @@ stages:
         - rounds.${key}.crop
         - rounds.${key}.batch_size
         - rounds.${key}.sampling
+        - rounds.${key}.batch_norm
+        - rounds.${key}.source_fraction
+        - rounds.${key}.l2sp
+        - pretrain.dataset
         - area_net.delta
         - pretrain.loss_weights
       outs:

@@ -101,6 +101,9 @@ rounds:
     area_lr: 0.001
     crop: [128, 256]
     batch_size: 2
+    batch_norm: train     # frozen: every batch norm's statistics fixed while adapting (not the paper)
+    source_fraction: 0.0  # of each epoch: source crops with ground truth mixed in (not the paper)
+    l2sp: 0.0             # weight of L2-SP toward the round's start weights (not the paper)
     sampling: dataset     # each target dataset half the crops (the motorcycle 20 of 41, not 4 by pixel
                           # count); paper: one crop per image, its KITTI images share one size
   r2:
@@ -118,6 +121,9 @@ rounds:
     area_lr: 0.001
     crop: [128, 256]
     batch_size: 2
+    batch_norm: train
+    source_fraction: 0.0
+    l2sp: 0.0
     sampling: dataset     # each target dataset half the crops (the motorcycle 20 of 41, not 4 by pixel
                           # count); paper: one crop per image, its KITTI images share one size
 

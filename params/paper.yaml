@@ -92,6 +92,9 @@ rounds:
     area_lr: 0.001
     crop: [256, 512]
     batch_size: 16        # global batch (paper)
+    batch_norm: train     # frozen: every batch norm's statistics fixed while adapting (not the paper)
+    source_fraction: 0.0  # of each epoch: source crops with ground truth mixed in (not the paper)
+    l2sp: 0.0             # weight of L2-SP toward the round's start weights (not the paper)
     sampling: pair        # one crop per image an epoch (the paper's KITTI images share one size)
   r2:
     predict_model: runs/rounds/r1/model.pt
@@ -106,6 +109,9 @@ rounds:
     area_lr: 0.001
     crop: [256, 512]
     batch_size: 16        # global batch (paper)
+    batch_norm: train
+    source_fraction: 0.0
+    l2sp: 0.0
     sampling: pair
 
 iterate:

@@ -1,16 +1,20 @@
-"""DVC stage `adapt@rK`: fine-tune on round K's pseudo-labels — trunk, then refinement, then the area net."""
+"""DVC stage `adapt@rK`: fine-tune on round K's pseudo-labels — trunk, then refinement, then the area net
+(with ``source_fraction`` > 0, crops of ``pretrain.dataset`` with their ground truth mixed in)."""
 
 from __future__ import annotations
 
 import logging
 
-from ucfnet.config import params_hash
+from ucfnet.config import Params, RoundParams, params_hash
+from ucfnet.data.mixing import SourceMixedDataset
+from ucfnet.data.pairs import StereoPair
+from ucfnet.data.torch_datasets import StereoTrainDataset
 from ucfnet.io.atomic import atomic_copy
 from ucfnet.io.checkpoints import load_checkpoint, save_checkpoint
 from ucfnet.io.checksums import file_checksum
 from ucfnet.io.jsonio import write_json
 from ucfnet.pseudo_labels.store import usable_label_paths
-from ucfnet.runtime.datasets import target_pairs
+from ucfnet.runtime.datasets import dataset_pairs, target_pairs
 from ucfnet.runtime.paths import METRICS, round_dir
 from ucfnet.runtime.resume import finish_training, resume_path
 from ucfnet.runtime.stage import parse_round, run_stage, start_stage
@@ -18,6 +22,19 @@ from ucfnet.training.schedules import AdaptSchedule, LoopOptions
 from ucfnet.training.stereo import adapt, stereo_dataset
 
 log = logging.getLogger("ucfnet.stages.adapt")
+
+
+def round_dataset(params: Params, round_params: RoundParams, pairs: list[StereoPair],
+                  labels: dict) -> StereoTrainDataset | SourceMixedDataset:
+    """The round's training items: its labelled target pairs, source crops mixed in at ``source_fraction``."""
+    seed = params.common.seed
+    target = stereo_dataset(pairs, round_params.crop, augment=True, seed=seed, label_paths=labels,
+                            sampling=round_params.sampling)
+    if round_params.source_fraction == 0:
+        return target
+    source = stereo_dataset(dataset_pairs(params.pretrain.dataset, "source"), round_params.crop, augment=True,
+                            seed=seed)
+    return SourceMixedDataset(target, source, round_params.source_fraction, seed)
 
 
 def main() -> None:
@@ -37,23 +54,22 @@ def main() -> None:
         return
     checkpoint = load_checkpoint(round_params.init_model)
     stereo, area = checkpoint.stereo, checkpoint.area
+    dataset = round_dataset(params, round_params, pairs, labels)
     schedule = AdaptSchedule.from_params(
-        round_params, len(pairs), area_net=params.area_net, stage_weights=params.pretrain.loss_weights,
+        round_params, len(dataset), area_net=params.area_net, stage_weights=params.pretrain.loss_weights,
         refinement=stereo.config.get("refinement", True), has_area=area is not None,
     )
     resume = resume_path(out_dir, params_hash(round_params), file_checksum(round_params.init_model),
                          sorted(labels), params.common.seed)
     result = adapt(
-        stereo, area,
-        stereo_dataset(pairs, round_params.crop, augment=True, seed=params.common.seed, label_paths=labels,
-                       sampling=round_params.sampling),
-        schedule, LoopOptions.from_params(params.common, round_params.batch_size),
+        stereo, area, dataset, schedule, LoopOptions.from_params(params.common, round_params.batch_size),
         checkpoint=resume, live_dir=out_dir / "live",
     )
     save_checkpoint(out_dir / "model.pt", stereo=stereo.cpu(), area=None if area is None else area.cpu(),
                     meta={"stage": f"adapt@{round_name}", "steps": result.global_step})
     write_json(METRICS / "rounds" / round_name / "adapt.json", {
         "steps": result.global_step, "final_loss": result.final_loss, "labelled_pairs": len(pairs),
+        **({"source_items_per_epoch": dataset.n_source} if isinstance(dataset, SourceMixedDataset) else {}),
     })
     finish_training(resume)
 

@@ -101,6 +101,9 @@ def test_params_hash_is_stable_and_sensitive(default_params: dict) -> None:
         ("sgbm.block_size", 4, "odd"),
         ("rounds.r1.filter", "lrc", "rounds.r1.filter"),
         ("pretrain.mish_milestones", [0.9, 0.5], "milestones must increase"),
+        ("rounds.r1.source_fraction", 0.95, "rounds.r1.source_fraction"),
+        ("rounds.r2.l2sp", -1.0, "rounds.r2.l2sp"),
+        ("rounds.r1.batch_norm", "eval", "rounds.r1.batch_norm"),
     ],
 )
 def test_proxy_and_schedule_keys_are_checked(default_params: dict, key: str, value: object, message: str) -> None:

@@ -201,6 +201,10 @@ FILTERS: tuple[str, ...] = get_args(Filter)
 #: how an epoch's crops are spread over the pairs (ucfnet.data.sampling)
 Sampling = Literal["pair", "pixels", "dataset"]
 SAMPLINGS: tuple[str, ...] = get_args(Sampling)
+#: batch norm while a round adapts: ``train`` (statistics follow the target's batches) or ``frozen`` (eval mode)
+BatchNormMode = Literal["train", "frozen"]
+#: the most of a round's epoch that source crops may take (``rounds.rK.source_fraction``)
+MAX_SOURCE_FRACTION = 0.9
 
 
 def _check_threshold(label_filter: str, threshold: float) -> None:
@@ -222,6 +226,9 @@ class RoundParams(Section):
     crop: CropSize = (256, 512)
     batch_size: PositiveInt = 16  # global (all processes together under torchrun)
     sampling: Sampling = "pair"
+    batch_norm: BatchNormMode = "train"
+    source_fraction: Annotated[float, Field(ge=0, le=MAX_SOURCE_FRACTION)] = 0.0  # of an epoch: source crops, GT
+    l2sp: Annotated[float, Field(ge=0)] = 0.0  # weight of sum ||w - w_start||^2 over the phase's parameters
 
     @model_validator(mode="after")
     def _threshold_range(self) -> RoundParams:

@@ -8,6 +8,7 @@ that matches an uninterrupted one.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -25,7 +26,7 @@ from ucfnet.models.stereo.network import UCFNet
 from ucfnet.training.area import train_area_net
 from ucfnet.training.mono import DepthTargets, train_mono
 from ucfnet.training.schedules import AdaptSchedule, AreaSchedule, LoopOptions, MonoSchedule, PretrainSchedule
-from ucfnet.training.stereo import adapt, pretrain, stereo_dataset
+from ucfnet.training.stereo import adapt, anchored_loss, pretrain, stereo_dataset
 
 CROP = (32, 64)
 OPTIONS = LoopOptions(seed=0, batch_size=1, device="cpu", checkpoint_every=2, progress=False)
@@ -44,10 +45,10 @@ def _area_schedule(steps: int) -> AreaSchedule:
     return AreaSchedule(steps, lr=AREA.lr, milestones=AREA.milestones, delta=AREA.delta)
 
 
-def _adapt_schedule(trunk_steps: int, refine_steps: int, area_steps: int) -> AdaptSchedule:
+def _adapt_schedule(trunk_steps: int, refine_steps: int, area_steps: int, **remedies: Any) -> AdaptSchedule:
     return AdaptSchedule(trunk_steps, refine_steps, area_steps, trunk_lr=ROUND.lr, refine_lr=ROUND.refine_lr,
                          area_lr=ROUND.area_lr, area_milestones=AREA.milestones, delta=AREA.delta,
-                         stage_weights=PRETRAIN.loss_weights)
+                         stage_weights=PRETRAIN.loss_weights, **remedies)
 
 
 def _mono_schedule(steps: int) -> MonoSchedule:
@@ -184,6 +185,49 @@ def test_adapt_trains_trunk_then_refinement_then_area(pairs: list, tmp_path: Pat
     assert not _changed(trunk_before, model.trunk_parameters())
     saved = torch.load(tmp_path / "adapt.pt", weights_only=True)
     assert saved["stereo"]["class"] == "UCFNet" and saved["area"]["class"] == "AreaUncertaintyNet"
+
+
+def _batch_norm_statistics(model: nn.Module) -> list[torch.Tensor]:
+    return [buffer.detach().clone() for module in model.modules() if isinstance(module, nn.modules.batchnorm._BatchNorm)
+            for buffer in (module.running_mean, module.running_var)]
+
+
+def test_adapt_with_batch_norm_frozen_keeps_every_statistic_and_still_trains(pairs: list, tmp_path: Path) -> None:
+    data = stereo_dataset(pairs, CROP, augment=True, seed=0, label_paths=_labels(pairs, tmp_path / "labels"))
+    for frozen in (False, True):
+        model = _stereo()
+        before, weights = _batch_norm_statistics(model), _snapshot(model.trunk_parameters())
+        assert before, "the network has batch norms"
+        adapt(model, None, data, _adapt_schedule(2, 1, 0, batch_norm_frozen=frozen), OPTIONS)
+        moved = any(not torch.equal(b, a) for b, a in zip(before, _batch_norm_statistics(model)))
+        assert moved is not frozen
+        assert _changed(weights, model.trunk_parameters())  # the affine parameters and convolutions train
+
+
+def test_l2sp_pulls_the_adapted_weights_toward_the_start(pairs: list, tmp_path: Path) -> None:
+    data = stereo_dataset(pairs, CROP, augment=True, seed=0, label_paths=_labels(pairs, tmp_path / "labels"))
+    distances = {}
+    for weight in (0.0, 50.0):
+        model = _stereo()
+        start = _snapshot(model.trunk_parameters())
+        adapt(model, None, data, _adapt_schedule(4, 0, 0, l2sp=weight), OPTIONS)
+        distances[weight] = sum(float(((p.detach() - s) ** 2).sum()) for p, s in zip(model.trunk_parameters(), start))
+    assert 0 < distances[50.0] < distances[0.0]
+
+
+def test_anchored_loss_is_the_loss_at_the_start_and_adds_the_squared_distance_after() -> None:
+    net = nn.Linear(2, 1)
+    base = lambda model, batch: (model(batch["x"]).sum(), {})  # noqa: E731
+    assert anchored_loss(base, net.parameters(), 0.0) is base
+    loss = anchored_loss(base, net.parameters(), 0.5)
+    batch = {"x": torch.ones(1, 2)}
+    total, parts = loss(net, batch)
+    assert torch.allclose(total, base(net, batch)[0]) and float(parts["l2sp"]) == 0.0
+    with torch.no_grad():
+        net.bias += 2.0
+    total, parts = loss(net, batch)
+    assert float(parts["l2sp"]) == pytest.approx(4.0)
+    assert float(total.detach()) == pytest.approx(float(base(net, batch)[0].detach()) + 2.0)
 
 
 def test_adapt_rejects_empty_labels_and_a_missing_area_net(pairs: list) -> None:

@@ -246,6 +246,22 @@ def _variant_params(payload: Mapping[str, Any], variant: str | None) -> Mapping[
     return next((e.get("params") or {} for e in payload.get("experiments") or [] if e.get("variant") == variant), {})
 
 
+#: the rounds' remedies for forgetting (docs/training.md): key, what a variant that turns one on is called
+_REMEDIES = (("batch_norm", "batch norm frozen"), ("source_fraction", "source crops"), ("l2sp", "L2-SP"))
+
+
+def _remedies(rounds: list[str], of: Callable[[str, str], Any]) -> list[str]:
+    """The remedies a variant's rounds turn on, e.g. ``r1, r2 source crops 0.5``."""
+    named = []
+    for key, label in _REMEDIES:
+        values = {name: of(name, key) for name in rounds}
+        on = [name for name, value in values.items() if value not in (None, 0, "train")]
+        if on:
+            shown = [] if key == "batch_norm" else sorted({str(values[name]) for name in on})
+            named.append(" ".join([", ".join(on), label, *shown]))
+    return named
+
+
 def variant_name(payload: Mapping[str, Any], variant: str, default_start: str | None = None) -> str:
     """What a variant of a seeds file does to the rounds, said from its params: each round's label
     filter and threshold, where round 2 starts, whether the area net is adapted, and the weights it
@@ -271,6 +287,7 @@ def variant_name(payload: Mapping[str, Any], variant: str, default_start: str | 
     adapted = [f"{name} {of(name, 'area_epochs')}" for name in rounds if of(name, "area_epochs")]
     if adapted:
         parts.append(f"area net adapted ({', '.join(adapted)} epochs)")
+    parts += _remedies(rounds, of)
     return ", ".join(parts + origin)
 
 

@@ -18,6 +18,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from ucfnet.config import RoundParams
 from ucfnet.errors import InputFileError
 from ucfnet.headline import headline_metric
 from ucfnet.mono.kinds import MONO_KINDS
@@ -256,13 +257,23 @@ def experiments_from_payload(payload: Mapping[str, Any]) -> list[Experiment]:
     return found
 
 
+def predates_round_option(key: str, value: Any) -> bool:
+    """Whether an experiment without the round key ``key`` ran ``value``: a round option added
+    after it ran (``rounds.rK.l2sp``) did what its schema default does."""
+    parts = key.split(".")
+    field = RoundParams.model_fields.get(parts[-1]) if len(parts) == 3 and parts[0] == "rounds" else None
+    return field is not None and not field.is_required() and field.default == value
+
+
 def default_variant(payload: Mapping[str, Any], params: Mapping[str, Any]) -> str | None:
     """The variant of a :func:`seeds_payload` whose experiments ran ``params`` (a parsed params.yaml)
-    but for the seed and the thread count; None when no variant did."""
+    but for the seed and the thread count; None when no variant did. A round option an experiment
+    predates counts as its default."""
     flat = _flatten(params)
     for experiment in payload.get("experiments") or []:
         ran = experiment.get("params") or {}
-        if all(flat.get(key) == ran.get(key) for key in set(flat) | set(ran) if key not in NOT_A_VARIANT):
+        if all(flat.get(key) == ran.get(key) or (key not in ran and predates_round_option(key, flat.get(key)))
+               for key in set(flat) | set(ran) if key not in NOT_A_VARIANT):
             return experiment.get("variant")
     return None
 

@@ -61,7 +61,8 @@ class Phase:
     """One stretch of the run: ``steps`` Adam steps on ``parameters()`` of ``network``.
 
     Every other parameter of every network is frozen for the phase (and batch norms whose
-    parameters are all frozen are put in eval mode, so their statistics stay fixed too).
+    parameters are all frozen are put in eval mode, so their statistics stay fixed too; with
+    ``batch_norm_frozen`` every batch norm is, its affine parameters still trained).
     ``prepare`` runs at the phase start and again when a run resumes inside the phase (for
     example the ReLU → Mish switch).
     """
@@ -75,6 +76,7 @@ class Phase:
     milestones: tuple[float, ...] = ()
     gamma: float = 0.5
     prepare: Callable[[], None] | None = None
+    batch_norm_frozen: bool = False
 
 
 @dataclass
@@ -132,8 +134,10 @@ class _StreamBatches(Sampler):
             yield [self._key(p) for p in distributed.shard_positions(step, self.batch_size, self.ctx)]
 
 
-def set_trainable(networks: Iterable[nn.Module], trainable: Iterable[nn.Parameter]) -> None:
-    """Train exactly ``trainable``; freeze everything else, batch-norm statistics included."""
+def set_trainable(networks: Iterable[nn.Module], trainable: Iterable[nn.Parameter],
+                  batch_norm_frozen: bool = False) -> None:
+    """Train exactly ``trainable``; freeze everything else, batch-norm statistics included (every
+    batch norm's statistics with ``batch_norm_frozen``)."""
     chosen = {id(p) for p in trainable}
     for net in networks:
         for p in net.parameters():
@@ -141,7 +145,7 @@ def set_trainable(networks: Iterable[nn.Module], trainable: Iterable[nn.Paramete
         net.train(any(p.requires_grad for p in net.parameters()))
         for module in net.modules():
             own = list(module.parameters(recurse=False))
-            frozen = bool(own) and not any(p.requires_grad for p in own)
+            frozen = batch_norm_frozen or (bool(own) and not any(p.requires_grad for p in own))
             if frozen and getattr(module, "track_running_stats", False):
                 module.eval()
 
@@ -321,7 +325,7 @@ class _Run:
         params = _unique(phase.parameters())
         if not params:
             raise TrainingError(f"{self.description}: phase {phase.name!r} has no parameters to train")
-        set_trainable(self.networks.values(), params)
+        set_trainable(self.networks.values(), params, phase.batch_norm_frozen)
         optimizer = torch.optim.Adam(params, lr=phase.lr, betas=_ADAM_BETAS)
         if resume_state is not None:
             optimizer.load_state_dict(resume_state["optimizer"])

@@ -9,7 +9,9 @@ What is trained when (the paper's implementation details):
   (lr 1e-3), phase ``refine`` the refinement alone (lr 1e-4), phase ``area`` re-trains the
   area-level network on the target domain with the adapted stereo network frozen, its target
   being U_gt = |label − D̂| > δ on labelled pixels (there is no ground truth on the target), so
-  the next round predicts and filters with all three adapted.
+  the next round predicts and filters with all three adapted. Beyond the paper, against
+  forgetting: every batch norm's statistics frozen, and L2-SP (Li et al., ICML 2018), a penalty
+  ``l2sp · Σ ||w − w_start||²`` over the phase's parameters, w_start the round's start weights.
 
 The smooth-L1 is averaged over the pixels that carry a reference disparity: the ground truth on
 the source, the pseudo-label on the target (0 = no label, never supervised).
@@ -17,7 +19,7 @@ the source, the pseudo-label on the target (0 = no label, never supervised).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
@@ -65,26 +67,44 @@ def stage_loss(weights: Mapping[str, float], max_disp: int) -> LossFn:
     return loss
 
 
+def anchored_loss(loss: LossFn, parameters: Iterable[nn.Parameter], weight: float) -> LossFn:
+    """``loss`` plus L2-SP: ``weight · Σ ||p − p_now||²`` over ``parameters``, anchored at their values
+    now (the start of the run: a resumed run restores its state into the same tensors later)."""
+    if weight <= 0:
+        return loss
+    anchors = [(p, p.detach().clone()) for p in parameters]
+
+    def penalised(net: nn.Module, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        total, parts = loss(net, batch)
+        penalty = sum(((p - anchor.to(p.device)) ** 2).sum() for p, anchor in anchors)
+        return total + weight * penalty, {**parts, "l2sp": penalty.detach()}
+
+    return penalised
+
+
 def _trunk_phase(name: str, model: nn.Module, steps: int, lr: float, weights: Mapping[str, float],
-                 milestones: tuple[float, ...], gamma: float, activation: str | None = None) -> Phase:
+                 milestones: tuple[float, ...], gamma: float, activation: str | None = None,
+                 l2sp: float = 0.0, batch_norm_frozen: bool = False) -> Phase:
     prepare = (lambda: model.set_activation(activation)) if activation else None
     trunk_weights = {k: v for k, v in weights.items() if k != "refined"}
     if not trunk_weights:
         raise ConfigError("stage_weights: the trunk phases need a weight for stage3, stage2 or stage1")
-    return Phase(name=name, steps=steps, lr=lr, network=model, parameters=model.trunk_parameters,
-                 loss=stage_loss(trunk_weights, model.config["max_disp"]), milestones=milestones,
-                 gamma=gamma, prepare=prepare)
+    loss = anchored_loss(stage_loss(trunk_weights, model.config["max_disp"]), model.trunk_parameters(), l2sp)
+    return Phase(name=name, steps=steps, lr=lr, network=model, parameters=model.trunk_parameters, loss=loss,
+                 milestones=milestones, gamma=gamma, prepare=prepare, batch_norm_frozen=batch_norm_frozen)
 
 
 def _refine_phase(model: nn.Module, steps: int, lr: float, milestones: tuple[float, ...], gamma: float,
-                  activation: str | None) -> Phase:
+                  activation: str | None, l2sp: float = 0.0, batch_norm_frozen: bool = False) -> Phase:
     if steps > 0 and not model.config.get("refinement", True):
         raise ConfigError("refine_steps > 0 but the stereo network was built with refinement=False; "
                           "set refine_steps to 0 or build it with the refinement module")
     prepare = (lambda: model.set_activation(activation)) if activation else None
+    loss = anchored_loss(stage_loss(REFINED_WEIGHTS, model.config["max_disp"]), model.refinement_parameters(),
+                         l2sp)
     return Phase(name="refine", steps=steps, lr=lr, network=model, parameters=model.refinement_parameters,
-                 loss=stage_loss(REFINED_WEIGHTS, model.config["max_disp"]), milestones=milestones,
-                 gamma=gamma, prepare=prepare)
+                 loss=loss, milestones=milestones, gamma=gamma, prepare=prepare,
+                 batch_norm_frozen=batch_norm_frozen)
 
 
 def pretrain(
@@ -132,16 +152,20 @@ def adapt(
     if schedule.area_steps > 0 and area is None:
         raise ConfigError("area_steps > 0 but no area-level network was given; set area_steps to 0 "
                           "or pass the area network to re-train")
+    frozen, l2sp = schedule.batch_norm_frozen, schedule.l2sp
     phases = [
         _trunk_phase("trunk", model, schedule.trunk_steps, schedule.trunk_lr, schedule.stage_weights, (),
-                     schedule.gamma),
-        _refine_phase(model, schedule.refine_steps, schedule.refine_lr, (), schedule.gamma, None),
+                     schedule.gamma, l2sp=l2sp, batch_norm_frozen=frozen),
+        _refine_phase(model, schedule.refine_steps, schedule.refine_lr, (), schedule.gamma, None, l2sp=l2sp,
+                      batch_norm_frozen=frozen),
     ]
     networks: dict[str, nn.Module] = {"stereo": model}
     if area is not None:
         networks["area"] = area
         phases.append(area_phase(model, area, schedule.area_steps, schedule.area_lr, schedule.area_milestones,
                                  schedule.gamma, schedule.delta))
+    fingerprint = {"stage_weights": dict(schedule.stage_weights), "delta": schedule.delta}
+    if frozen or l2sp:
+        fingerprint.update(batch_norm_frozen=frozen, l2sp=l2sp)
     return train(networks, phases, dataset, options, checkpoint=checkpoint, live_dir=live_dir, meta=meta,
-                 fingerprint={"stage_weights": dict(schedule.stage_weights), "delta": schedule.delta},
-                 description="adapt")
+                 fingerprint=fingerprint, description="adapt")
