@@ -19,7 +19,7 @@ from ucfnet.evaluation.results_tables import (
     block_names,
     stale_documents,
 )
-from ucfnet.evaluation.seeds import NOT_A_VARIANT, SEED_KEY, _flatten, default_variant, per_seed, predates_round_option
+from ucfnet.evaluation.seeds import NOT_A_VARIANT, SEED_KEY, _flatten, default_variant, per_seed, ran_value
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -101,8 +101,7 @@ def test_committed_seeds_are_the_committed_default():
     assert default is not None, "no variant of metrics/seeds.json ran params.yaml"
     for experiment in seeds["experiments"]:
         ran = experiment["params"]
-        differ = {k for k in set(params) | set(ran) if params.get(k) != ran.get(k)
-                  and not (k not in ran and predates_round_option(k, params.get(k)))} - NOT_A_VARIANT
+        differ = {k for k in set(params) | set(ran) if params.get(k) != ran_value(ran, k)} - NOT_A_VARIANT
         if experiment["variant"] == default:
             assert not differ, f"{experiment['name']} ran other params: {sorted(differ)}"
         elif "pretrain.init_checkpoint" in differ:  # labelled with its start in the comparison table
@@ -130,14 +129,16 @@ def test_a_variant_of_another_start_says_so_in_the_comparison():
     assert variant_name(payload, "new", "weights/new.pt") == "r1 `sgbm` t = 1.0"
 
 
-def test_a_variant_names_the_remedies_its_rounds_turn_on():
+def test_a_variant_names_the_schedule_settings_it_does_not_share_with_the_default():
     from ucfnet.evaluation.results_tables import variant_name
 
-    params = {"rounds.r1.filter": "area", "rounds.r1.threshold": 0.2, "rounds.r1.init_model": "a",
-              "rounds.r2.filter": "area", "rounds.r2.threshold": 0.2, "rounds.r2.init_model": "b",
-              "rounds.r1.batch_norm": "frozen", "rounds.r2.batch_norm": "frozen",
-              "rounds.r1.source_fraction": 0.5, "rounds.r2.source_fraction": 0.0,
-              "rounds.r1.l2sp": 0.0, "rounds.r2.l2sp": 0.0}
-    payload = {"experiments": [{"variant": "v", "params": params}]}
-    assert variant_name(payload, "v") == (
-        "r1 `area` t = 0.2, r2 `area` t = 0.2, r1, r2 batch norm frozen, r1 source crops 0.5")
+    rule = {f"rounds.{name}.{key}": value for name in ("r1", "r2")
+            for key, value in (("filter", "sgbm_area"), ("threshold", 0.2), ("init_model", name), ("lr", 1e-4))}
+    default = {**rule, "rounds.r1.batch_norm": "frozen", "rounds.r2.batch_norm": "frozen",
+               "rounds.r1.source_fraction": 0.5, "rounds.r2.source_fraction": 0.0}
+    older = {**rule, "rounds.r1.lr": 0.0005}  # ran before the remedies existed: they were off
+    payload = {"experiments": [{"variant": "new", "params": default}, {"variant": "old", "params": older}]}
+    assert variant_name(payload, "old", default=default) == (
+        "r1 `sgbm_area` t = 0.2, r2 `sgbm_area` t = 0.2, r1 lr 0.0005, batch_norm train, source_fraction 0.0,"
+        " r2 batch_norm train")
+    assert variant_name(payload, "old") == "r1 `sgbm_area` t = 0.2, r2 `sgbm_area` t = 0.2"

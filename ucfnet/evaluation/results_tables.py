@@ -30,7 +30,7 @@ import yaml
 from ucfnet.errors import InputFileError
 from ucfnet.evaluation.campaign_tables import campaign_curve_table, release_table, train_profile_table
 from ucfnet.evaluation.markdown import markdown_table
-from ucfnet.evaluation.seeds import AUC_SOURCES, default_variant, per_seed
+from ucfnet.evaluation.seeds import AUC_SOURCES, default_variant, per_seed, ran_value
 from ucfnet.headline import headline_metric
 from ucfnet.mono.kinds import MONO_KINDS
 
@@ -246,25 +246,27 @@ def _variant_params(payload: Mapping[str, Any], variant: str | None) -> Mapping[
     return next((e.get("params") or {} for e in payload.get("experiments") or [] if e.get("variant") == variant), {})
 
 
-#: the rounds' remedies for forgetting (docs/training.md): key, what a variant that turns one on is called
-_REMEDIES = (("batch_norm", "batch norm frozen"), ("source_fraction", "source crops"), ("l2sp", "L2-SP"))
+#: the round settings a variant is named by where they differ from the default's
+_SCHEDULE_KEYS = ("epochs", "lr", "crop", "sampling", "batch_norm", "source_fraction", "l2sp")
 
 
-def _remedies(rounds: list[str], of: Callable[[str, str], Any]) -> list[str]:
-    """The remedies a variant's rounds turn on, e.g. ``r1, r2 source crops 0.5``."""
+def _schedule_differences(params: Mapping[str, Any], default: Mapping[str, Any], rounds: list[str]) -> list[str]:
+    """Each round's settings that differ from ``default``'s, e.g. ``r1 lr 0.0005, batch_norm train``."""
     named = []
-    for key, label in _REMEDIES:
-        values = {name: of(name, key) for name in rounds}
-        on = [name for name, value in values.items() if value not in (None, 0, "train")]
-        if on:
-            shown = [] if key == "batch_norm" else sorted({str(values[name]) for name in on})
-            named.append(" ".join([", ".join(on), label, *shown]))
+    for name in rounds:
+        keys = [f"rounds.{name}.{key}" for key in _SCHEDULE_KEYS]
+        changed = [f"{key.rsplit('.', 1)[1]} {ran_value(params, key)}" for key in keys
+                   if ran_value(params, key) != ran_value(default, key)]
+        if changed:
+            named.append(f"{name} {', '.join(changed)}")
     return named
 
 
-def variant_name(payload: Mapping[str, Any], variant: str, default_start: str | None = None) -> str:
+def variant_name(payload: Mapping[str, Any], variant: str, default_start: str | None = None,
+                 default: Mapping[str, Any] | None = None) -> str:
     """What a variant of a seeds file does to the rounds, said from its params: each round's label
-    filter and threshold, where round 2 starts, whether the area net is adapted, and the weights it
+    filter and threshold, where round 2 starts, whether the area net is adapted, the round settings
+    it does not share with ``default`` (the default's flat params, when given), and the weights it
     starts from where they are not ``default_start`` (the default's ``pretrain.init_checkpoint``)."""
     params = _variant_params(payload, variant)
     start = params.get("pretrain.init_checkpoint")
@@ -287,7 +289,7 @@ def variant_name(payload: Mapping[str, Any], variant: str, default_start: str | 
     adapted = [f"{name} {of(name, 'area_epochs')}" for name in rounds if of(name, "area_epochs")]
     if adapted:
         parts.append(f"area net adapted ({', '.join(adapted)} epochs)")
-    parts += _remedies(rounds, of)
+    parts += _schedule_differences(params, default or params, rounds)
     return ", ".join(parts + origin)
 
 
@@ -299,7 +301,8 @@ def comparison_table(sources: Sources) -> str:
     if default is None:
         return "No seeds of the default committed: nothing to compare."
     final = sources.iterate.get("final_round") or list(sources.params["rounds"])[-1]
-    start = _variant_params(sources.seeds, default).get("pretrain.init_checkpoint")
+    default_params = _variant_params(sources.seeds, default)
+    start = default_params.get("pretrain.init_checkpoint")
     rows = []
     for other in (v for v in variants if v != default):
         for target in _targets(sources):
@@ -307,7 +310,7 @@ def comparison_table(sources: Sources) -> str:
             figure = f"eval/{target}/{final}/{metric}"
             mine, theirs = per_seed(sources.seeds, default, figure), per_seed(sources.seeds, other, figure)
             rows.append([f"final model, {TARGET_LABELS.get(target, target)} {METRIC_NAMES[metric]}",
-                         variant_name(sources.seeds, other, start),
+                         variant_name(sources.seeds, other, start, default_params),
                          _spread(_default_variant(sources), figure), _spread(sources.seeds["variants"][other], figure),
                          _paired(mine, theirs)])
     mono = [per_seed(sources.seeds, default, f"mono/{kind}/abs_rel") for kind in ("pseudo_label", "ground_truth")]

@@ -257,12 +257,14 @@ def experiments_from_payload(payload: Mapping[str, Any]) -> list[Experiment]:
     return found
 
 
-def predates_round_option(key: str, value: Any) -> bool:
-    """Whether an experiment without the round key ``key`` ran ``value``: a round option added
-    after it ran (``rounds.rK.l2sp``) did what its schema default does."""
+def ran_value(ran: Mapping[str, Any], key: str) -> Any:
+    """The value of ``key`` an experiment ran (``ran``: its flat params): its own, or for a round
+    option added after it ran (``rounds.rK.l2sp``) that option's schema default; None when neither."""
+    if key in ran:
+        return ran[key]
     parts = key.split(".")
     field = RoundParams.model_fields.get(parts[-1]) if len(parts) == 3 and parts[0] == "rounds" else None
-    return field is not None and not field.is_required() and field.default == value
+    return None if field is None or field.is_required() else field.default
 
 
 def default_variant(payload: Mapping[str, Any], params: Mapping[str, Any]) -> str | None:
@@ -272,8 +274,7 @@ def default_variant(payload: Mapping[str, Any], params: Mapping[str, Any]) -> st
     flat = _flatten(params)
     for experiment in payload.get("experiments") or []:
         ran = experiment.get("params") or {}
-        if all(flat.get(key) == ran.get(key) or (key not in ran and predates_round_option(key, flat.get(key)))
-               for key in set(flat) | set(ran) if key not in NOT_A_VARIANT):
+        if all(flat.get(key) == ran_value(ran, key) for key in set(flat) | set(ran) if key not in NOT_A_VARIANT):
             return experiment.get("variant")
     return None
 
