@@ -93,16 +93,19 @@ rounds:
     threshold: 0.2        # check and agrees with the network within 1 px: UCFNet's area uncertainty with the
                           # classical proxy (paper: area alone, U_area < 0.2 — params/paper.yaml; the SGBM-only
                           # rounds side by side: docs/results.md)
-    epochs: 14            # trunk, refinement frozen (paper 50 at lr 1e-3)
-    lr: 0.0005
+    epochs: 7             # trunk, refinement frozen (paper 50 at lr 1e-3); 7 with the source crops below is
+                          # the steps of 14 without them
+    lr: 0.0001            # paper 1e-3; from the campaign's release 5e-4 made every target but the motorcycle
+                          # worse (docs/results.md, 2026-12-24)
     refine_epochs: 1      # refinement alone (paper 50, lr 1e-4)
     refine_lr: 0.0001
     area_epochs: 0        # re-training the area net on its own labels made round 2 worse here (docs/results.md)
     area_lr: 0.001
     crop: [128, 256]
     batch_size: 2
-    batch_norm: train     # frozen: every batch norm's statistics fixed while adapting (not the paper)
-    source_fraction: 0.0  # of each epoch: source crops with ground truth mixed in (not the paper)
+    batch_norm: frozen    # every batch norm's statistics kept while adapting (paper: train; not the paper's)
+    source_fraction: 0.5  # of each epoch: source crops with ground truth mixed in (not the paper; both against
+                          # forgetting, docs/training.md)
     l2sp: 0.0             # weight of L2-SP toward the round's start weights (not the paper)
     sampling: dataset     # each target dataset half the crops (the motorcycle 20 of 41, not 4 by pixel
                           # count); paper: one crop per image, its KITTI images share one size
@@ -112,7 +115,7 @@ rounds:
                                          # reading (the pre-trained model again, params/paper.yaml): docs/results.md
     filter: sgbm_area     # as round 1, now from round 1's model: its own U_area and its agreement with SGBM
     threshold: 0.2        # choose the labels, so they differ from round 1's and come from the better model
-    epochs: 12
+    epochs: 6             # with the source crops: the steps of 12 without them
     lr: 0.0001            # a gentle second pass from round 1's model (5e-4 undid round 1's gain here:
                           # docs/results.md)
     refine_epochs: 1
@@ -121,8 +124,8 @@ rounds:
     area_lr: 0.001
     crop: [128, 256]
     batch_size: 2
-    batch_norm: train
-    source_fraction: 0.0
+    batch_norm: frozen
+    source_fraction: 0.5
     l2sp: 0.0
     sampling: dataset     # each target dataset half the crops (the motorcycle 20 of 41, not 4 by pixel
                           # count); paper: one crop per image, its KITTI images share one size
