@@ -1,6 +1,6 @@
 # Embedded default profile: from the shipped pre-trained weights (weights/README.md: the campaign's release at
-# step 7,132), the whole `dvc repro` of a fresh clone took 22 min 42 s alone on a 2-core AMD EPYC at two threads
-# (2026-12-23, experiment rel-s0; docs/results.md).
+# step 7,132), the whole `dvc repro` of a fresh clone took 23 min 42 s on a 2-core AMD EPYC at two threads, the
+# campaign paused (2026-12-24, experiment rem-s0; docs/results.md).
 # The paper's settings are in params/paper.yaml (see the README to switch).
 common:
   device: auto          # auto (CUDA when available, else CPU), cpu, or cuda:N
