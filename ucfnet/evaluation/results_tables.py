@@ -254,9 +254,9 @@ def _schedule_differences(params: Mapping[str, Any], default: Mapping[str, Any],
     """Each round's settings that differ from ``default``'s, e.g. ``r1 lr 0.0005, batch_norm train``."""
     named = []
     for name in rounds:
-        keys = [f"rounds.{name}.{key}" for key in _SCHEDULE_KEYS]
-        changed = [f"{key.rsplit('.', 1)[1]} {ran_value(params, key)}" for key in keys
-                   if ran_value(params, key) != ran_value(default, key)]
+        ran = {key: ran_value(params, f"rounds.{name}.{key}") for key in _SCHEDULE_KEYS}
+        changed = [f"{key} {value}" for key, value in ran.items()
+                   if value != ran_value(default, f"rounds.{name}.{key}")]
         if changed:
             named.append(f"{name} {', '.join(changed)}")
     return named
