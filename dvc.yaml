@@ -187,6 +187,7 @@ stages:
       - ucfnet/config.py
       - ucfnet/data/__init__.py
       - ucfnet/data/augment.py
+      - ucfnet/data/campaign_augment.py
       - ucfnet/data/formats.py
       - ucfnet/data/generated.py
       - ucfnet/data/manifest.py
@@ -287,6 +288,7 @@ stages:
       - ucfnet/config.py
       - ucfnet/data/__init__.py
       - ucfnet/data/augment.py
+      - ucfnet/data/campaign_augment.py
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
@@ -424,6 +426,7 @@ stages:
         - ucfnet/pseudo_labels/ledger.py
         - ucfnet/pseudo_labels/store.py
         - ucfnet/pseudo_labels/target_checks.py
+        - ucfnet/pseudo_labels/teacher_maps.py
         - ucfnet/runtime/__init__.py
         - ucfnet/runtime/allocator.py
         - ucfnet/runtime/datasets.py
@@ -487,6 +490,7 @@ stages:
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/store.py
         - ucfnet/pseudo_labels/target_checks.py
+        - ucfnet/pseudo_labels/teacher_maps.py
         - ucfnet/runtime/__init__.py
         - ucfnet/runtime/allocator.py
         - ucfnet/runtime/datasets.py
@@ -501,9 +505,11 @@ stages:
         - data/synthetic               # the images: the sgbm filters match them
         - data/middlebury-motorcycle
         - runs/rounds/${key}/predictions
+        - ${item.teacher.maps}         # a teacher's maps (filter: teacher); data/teachers by default
       params:
         - rounds.${key}.filter
         - rounds.${key}.threshold
+        - rounds.${key}.teacher
         - rounds.${key}.predict_model
         - common.max_pixels
         - sgbm
@@ -549,6 +555,7 @@ stages:
         - ucfnet/pseudo_labels/classical.py
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/store.py
+        - ucfnet/pseudo_labels/teacher_maps.py
         - ucfnet/runtime/__init__.py
         - ucfnet/runtime/allocator.py
         - ucfnet/runtime/datasets.py
@@ -584,6 +591,7 @@ stages:
         - ucfnet/config.py
         - ucfnet/data/__init__.py
         - ucfnet/data/augment.py
+        - ucfnet/data/campaign_augment.py
         - ucfnet/data/formats.py
         - ucfnet/data/manifest.py
         - ucfnet/data/mixing.py
@@ -632,6 +640,7 @@ stages:
         - ucfnet/pseudo_labels/classical.py
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/store.py
+        - ucfnet/pseudo_labels/teacher_maps.py
         - ucfnet/runtime/__init__.py
         - ucfnet/runtime/allocator.py
         - ucfnet/runtime/datasets.py
@@ -672,6 +681,7 @@ stages:
         - rounds.${key}.batch_size
         - rounds.${key}.sampling
         - rounds.${key}.batch_norm
+        - rounds.${key}.augment
         - rounds.${key}.source_fraction
         - rounds.${key}.l2sp
         - pretrain.dataset
@@ -718,6 +728,7 @@ stages:
       - ucfnet/pseudo_labels/filters.py
       - ucfnet/pseudo_labels/ledger.py
       - ucfnet/pseudo_labels/store.py
+      - ucfnet/pseudo_labels/teacher_maps.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/datasets.py
@@ -754,6 +765,7 @@ stages:
       - ucfnet/config.py
       - ucfnet/data/__init__.py
       - ucfnet/data/augment.py
+      - ucfnet/data/campaign_augment.py
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
@@ -806,6 +818,7 @@ stages:
       - ucfnet/pseudo_labels/__init__.py
       - ucfnet/pseudo_labels/classical.py
       - ucfnet/pseudo_labels/filters.py
+      - ucfnet/pseudo_labels/teacher_maps.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/datasets.py
@@ -908,6 +921,7 @@ stages:
       - ucfnet/pseudo_labels/ledger.py
       - ucfnet/pseudo_labels/store.py
       - ucfnet/pseudo_labels/target_checks.py
+      - ucfnet/pseudo_labels/teacher_maps.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py

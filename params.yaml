@@ -104,9 +104,15 @@ rounds:
     crop: [128, 256]
     batch_size: 2
     batch_norm: frozen    # every batch norm's statistics kept while adapting (paper: train; not the paper's)
+    augment: paper        # strong: the campaign's augmentation of the student's view (not the paper)
     source_fraction: 0.5  # of each epoch: source crops with ground truth mixed in (not the paper; both against
                           # forgetting, docs/training.md)
     l2sp: 0.0             # weight of L2-SP toward the round's start weights (not the paper)
+    teacher:              # filter: teacher only: a folder of a teacher's maps and the tests
+      maps: data/teachers  # its pixels pass (docs/teacher.md); null/false = off
+      lrc_px: null
+      agreement_px: null
+      area: false
     sampling: dataset     # each target dataset half the crops (the motorcycle 20 of 41, not 4 by pixel
                           # count); paper: one crop per image, its KITTI images share one size
   r2:
@@ -125,8 +131,14 @@ rounds:
     crop: [128, 256]
     batch_size: 2
     batch_norm: frozen
+    augment: paper
     source_fraction: 0.5
     l2sp: 0.0
+    teacher:
+      maps: data/teachers
+      lrc_px: null
+      agreement_px: null
+      area: false
     sampling: dataset     # each target dataset half the crops (the motorcycle 20 of 41, not 4 by pixel
                           # count); paper: one crop per image, its KITTI images share one size
 

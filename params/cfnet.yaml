@@ -95,8 +95,14 @@ rounds:
     crop: [256, 512]
     batch_size: 16        # global batch (paper)
     batch_norm: train     # frozen: every batch norm's statistics fixed while adapting (not the paper)
+    augment: paper
     source_fraction: 0.0  # of each epoch: source crops with ground truth mixed in (not the paper)
     l2sp: 0.0             # weight of L2-SP toward the round's start weights (not the paper)
+    teacher:              # filter: teacher only: a folder of a teacher's maps and the tests
+      maps: data/teachers  # its pixels pass (docs/teacher.md); null/false = off
+      lrc_px: null
+      agreement_px: null
+      area: false
     sampling: pair        # one crop per image an epoch (the paper's KITTI images share one size)
   r2:
     predict_model: runs/rounds/r1/model.pt
@@ -112,8 +118,14 @@ rounds:
     crop: [256, 512]
     batch_size: 16        # global batch (paper)
     batch_norm: train
+    augment: paper
     source_fraction: 0.0
     l2sp: 0.0
+    teacher:
+      maps: data/teachers
+      lrc_px: null
+      agreement_px: null
+      area: false
     sampling: pair
 
 iterate:

@@ -29,11 +29,11 @@ def round_dataset(params: Params, round_params: RoundParams, pairs: list[StereoP
     """The round's training items: its labelled target pairs, source crops mixed in at ``source_fraction``."""
     seed = params.common.seed
     target = stereo_dataset(pairs, round_params.crop, augment=True, seed=seed, label_paths=labels,
-                            sampling=round_params.sampling)
+                            sampling=round_params.sampling, augmentation=round_params.augment)
     if round_params.source_fraction == 0:
         return target
     source = stereo_dataset(dataset_pairs(params.pretrain.dataset, "source"), round_params.crop, augment=True,
-                            seed=seed)
+                            seed=seed, augmentation=round_params.augment)
     return SourceMixedDataset(target, source, round_params.source_fraction, seed)
 
 

@@ -22,7 +22,7 @@ def main() -> None:
         round_dir(round_name) / "predictions", pairs, round_dir(round_name) / "labels",
         method=round_params.filter, threshold=round_params.threshold, round_name=round_name,
         model_checksum=file_checksum(round_params.predict_model), params_hash=params_hash(round_params),
-        sgbm=ctx.params.sgbm,
+        sgbm=ctx.params.sgbm, teacher=round_params.teacher,
     )
     dataset_of = {pair.pair_id: pair.dataset for pair in pairs}
     summary = {}

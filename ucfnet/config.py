@@ -195,14 +195,17 @@ class AreaNetParams(Section):
     checkpoint_every: PositiveInt = 200
 
 
-#: label sources a round can filter with: the paper's two, and the classical proxy beside them
-Filter = Literal["pixel", "area", "sgbm", "sgbm_area"]
+#: label sources a round can filter with: the paper's two, the classical proxy beside them, and a
+#: teacher's precomputed maps (``rounds.rK.teacher``)
+Filter = Literal["pixel", "area", "sgbm", "sgbm_area", "teacher"]
 FILTERS: tuple[str, ...] = get_args(Filter)
 #: how an epoch's crops are spread over the pairs (ucfnet.data.sampling)
 Sampling = Literal["pair", "pixels", "dataset"]
 SAMPLINGS: tuple[str, ...] = get_args(Sampling)
 #: batch norm while a round adapts: ``train`` (statistics follow the target's batches) or ``frozen`` (eval mode)
 BatchNormMode = Literal["train", "frozen"]
+#: a round's augmentation of the student's view: the paper's, or the campaign's stronger one (``strong``)
+RoundAugment = Literal["paper", "strong"]
 #: the most of a round's epoch that source crops may take (``rounds.rK.source_fraction``)
 MAX_SOURCE_FRACTION = 0.9
 
@@ -210,6 +213,21 @@ MAX_SOURCE_FRACTION = 0.9
 def _check_threshold(label_filter: str, threshold: float) -> None:
     if label_filter in ("area", "sgbm_area") and not threshold < 1:
         raise ValueError(f"an area threshold must lie in (0, 1) (got {threshold})")
+
+
+#: where teachers' map folders live unless a round names another (a folder of the repository, so the
+#: filter stages can always depend on it)
+TEACHERS_DIR = "data/teachers"
+
+
+class TeacherParams(Section):
+    """``filter: teacher``: a folder of a teacher's maps (:mod:`ucfnet.pseudo_labels.teacher_maps`) and the
+    tests its pixels must pass, each off when null/false; all that are on must pass."""
+
+    maps: str = TEACHERS_DIR  # the teacher's left-view maps (a right/ subfolder: its right-view maps)
+    lrc_px: PositiveFloat | None = None  # its own left-right check within this many px (needs right/)
+    agreement_px: PositiveFloat | None = None  # the predicting model agrees with it within this many px
+    area: bool = False  # the predicting model's U_area below the round's threshold
 
 
 class RoundParams(Section):
@@ -227,12 +245,17 @@ class RoundParams(Section):
     batch_size: PositiveInt = 16  # global (all processes together under torchrun)
     sampling: Sampling = "pair"
     batch_norm: BatchNormMode = "train"
+    augment: RoundAugment = "paper"  # strong: the campaign's augmentation of the student's view (labels: clean pairs)
     source_fraction: Annotated[float, Field(ge=0, le=MAX_SOURCE_FRACTION)] = 0.0  # of an epoch: source crops, GT
     l2sp: Annotated[float, Field(ge=0)] = 0.0  # weight of sum ||w - w_start||^2 over the phase's parameters
+    teacher: TeacherParams = Field(default_factory=TeacherParams)  # read with filter: teacher
 
     @model_validator(mode="after")
     def _threshold_range(self) -> RoundParams:
         _check_threshold(self.filter, self.threshold)
+        if self.filter == "teacher" and self.teacher.area and not self.threshold < 1:
+            raise ValueError(f"teacher.area cuts U_area at the round's threshold, which must lie in (0, 1)"
+                             f" (got {self.threshold})")
         if self.epochs + self.refine_epochs + self.area_epochs == 0:
             raise ValueError("epochs + refine_epochs + area_epochs must be positive")
         return self
@@ -335,6 +358,10 @@ class Params(Section):
         final = self.iterate.final_round
         if final is not None and final not in self.rounds:
             raise ValueError(f"iterate.final_round {final!r} is not one of the rounds {list(self.rounds)}")
+        if self.mono.label_source(self.rounds[self.final_round])[0] == "teacher":
+            raise ValueError(f"mono.filter: the monocular experiment labels its pairs itself and cannot take a"
+                             f" teacher's maps (round {self.final_round} labels with filter: teacher); set"
+                             " mono.filter and mono.threshold, e.g. area and 0.2")
         return self
 
     @property

@@ -214,8 +214,21 @@ def test_read_disparity_dispatch_and_invalid_conventions(tmp_path):
     with pytest.raises(InputFileError, match="single-channel"):
         read_disparity(tmp_path / "colour.pfm")
     (tmp_path / "d.exr").write_bytes(b"x")
-    with pytest.raises(InputFileError, match=r"\.pfm or \.png"):
+    with pytest.raises(InputFileError, match=r"\.pfm, \.png or \.npy"):
         read_disparity(tmp_path / "d.exr")
+
+
+def test_read_disparity_takes_a_2d_float_npy_and_never_unpickles(tmp_path):
+    np.save(tmp_path / "d.npy", np.array([[np.inf, 2.0], [-1.0, 3.5]], np.float64))
+    disparity = read_disparity(tmp_path / "d.npy")
+    assert disparity.dtype == np.float32
+    np.testing.assert_array_equal(disparity, [[0, 2.0], [0, 3.5]])
+    np.save(tmp_path / "image.npy", np.zeros((2, 2, 3), np.float32))
+    with pytest.raises(InputFileError, match=r"image\.npy: float32 array of shape \(2, 2, 3\)"):
+        read_disparity(tmp_path / "image.npy")
+    np.save(tmp_path / "objects.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    with pytest.raises(InputFileError, match=r"objects\.npy: unreadable \.npy file"):
+        read_disparity(tmp_path / "objects.npy")
 
 
 def test_nan_in_a_disparity_is_an_error_naming_the_file(tmp_path):

@@ -207,3 +207,15 @@ def test_eval_dataset_reports_size_mismatch_after_files_change(tmp_path):
     write_image(pair.right, np.zeros((H, W + 1, 3), np.float32))
     with pytest.raises(InputFileError, match="differs"):
         StereoEvalDataset([pair])[0]
+
+
+def test_strong_augmentation_changes_the_views_but_not_the_disparity(tmp_path):
+    from ucfnet.data.campaign_augment import GeneralisingAugment
+
+    pair = _pair(tmp_path, "a")
+    plain = StereoTrainDataset([pair], crop_hw=(H, W), augment=False)[0]
+    strong = StereoTrainDataset([pair], crop_hw=(H, W), augment=True, augmentation=GeneralisingAugment())
+    sample, again = strong[0], strong[0]
+    assert torch.equal(sample["left"], again["left"]) and torch.equal(sample["right"], again["right"])
+    assert not torch.equal(sample["right"], plain["right"])
+    assert torch.equal(sample["disparity"], plain["disparity"])

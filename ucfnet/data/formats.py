@@ -268,11 +268,23 @@ def write_image(path: PathLike, image: np.ndarray) -> None:
 # ---------------------------------------------------------------------------- disparity
 
 
-def read_disparity(path: PathLike) -> np.ndarray:
-    """Read a ground-truth disparity (``.pfm`` or KITTI ``.png``) as float32 H×W, invalid = 0.
+def _read_npy_disparity(path: Path) -> np.ndarray:
+    """A 2-D float array saved by ``numpy.save`` (never unpickled), as float32."""
+    _require_file(path, "a .npy disparity array")
+    try:
+        array = np.load(path, allow_pickle=False)
+    except (ValueError, OSError) as error:
+        raise InputFileError(f"{path}: unreadable .npy file ({error}); expected a 2-D float array") from None
+    if array.ndim != 2 or not np.issubdtype(array.dtype, np.floating):
+        raise InputFileError(f"{path}: {array.dtype} array of shape {array.shape} (expected a 2-D float disparity)")
+    return np.ascontiguousarray(array, dtype=np.float32)
 
-    ``inf`` (PFM) and 0 (KITTI) mark invalid pixels and become 0; NaN never occurs in a valid
-    ground-truth file, so it is reported as a corrupt file rather than silently masked.
+
+def read_disparity(path: PathLike) -> np.ndarray:
+    """Read a disparity (``.pfm``, KITTI ``.png`` or a 2-D float ``.npy``) as float32 H×W, invalid = 0.
+
+    ``inf`` (PFM) and 0 (KITTI) mark invalid pixels and become 0, as do negative values; NaN never
+    occurs in a valid disparity file, so it is reported as a corrupt file rather than silently masked.
     """
     path = Path(path)
     suffix = path.suffix.lower()
@@ -282,12 +294,14 @@ def read_disparity(path: PathLike) -> np.ndarray:
             raise InputFileError(f"{path}: 3-channel PFM (expected a single-channel 'Pf' disparity)")
     elif suffix == ".png":
         disparity = read_kitti_disparity(path)
+    elif suffix == ".npy":
+        disparity = _read_npy_disparity(path)
     else:
-        raise InputFileError(f"{path}: unknown disparity format {suffix!r} (expected .pfm or .png)")
+        raise InputFileError(f"{path}: unknown disparity format {suffix!r} (expected .pfm, .png or .npy)")
     n_nan = int(np.isnan(disparity).sum())
     if n_nan:
         raise InputFileError(
-            f"{path}: {n_nan} NaN pixel(s) in a ground-truth disparity (expected finite values,"
+            f"{path}: {n_nan} NaN pixel(s) in a disparity map (expected finite values,"
             " inf or 0 for invalid)"
         )
     disparity[~np.isfinite(disparity) | (disparity < 0)] = 0.0

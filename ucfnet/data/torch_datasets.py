@@ -14,6 +14,7 @@ import torch
 from torch.utils.data import Dataset
 
 from ucfnet.data.augment import AugmentConfig, augment_pair, random_crop
+from ucfnet.data.campaign_augment import GeneralisingAugment, generalising_augment
 from ucfnet.data.formats import read_disparity, read_image, read_kitti_disparity
 from ucfnet.data.pairs import StereoPair
 from ucfnet.data.rescale import resize_image, sparse_disparity_at_scale
@@ -56,12 +57,14 @@ class StereoTrainDataset(Dataset):
     (``dataset``); each item crops afresh. A pair with a ``scale`` other than 1 (its spec's
     ``?scale=``) is resized by it before cropping, its disparity (labels or ground truth, at the
     input resolution) nearest-pixel resized and multiplied by it: the network trains at the scale
-    it predicts at.
+    it predicts at. ``augmentation`` is the paper's (an :class:`AugmentConfig`, the default) or the
+    campaign's photometric and right-view parts (a :class:`GeneralisingAugment`: no rescale).
     """
 
     def __init__(
         self, pairs: Sequence[StereoPair], crop_hw: tuple[int, int], augment: bool = True, seed: int = 0,
-        label_paths: Mapping[str, Path] | None = None, augmentation: AugmentConfig | None = None,
+        label_paths: Mapping[str, Path] | None = None,
+        augmentation: AugmentConfig | GeneralisingAugment | None = None,
         sampling: str = "pair",
     ) -> None:
         crop_h, crop_w = (int(v) for v in crop_hw)
@@ -113,7 +116,9 @@ class StereoTrainDataset(Dataset):
             left, right = resize_image(left, pair.scale), resize_image(right, pair.scale)
             disparity = sparse_disparity_at_scale(disparity, pair.scale)
         left, right, disparity = random_crop(rng, self.crop_hw, left, right, disparity)
-        if self.augment:
+        if self.augment and isinstance(self.augmentation, GeneralisingAugment):
+            left, right = generalising_augment(rng, left, right, self.augmentation)
+        elif self.augment:
             left, right = augment_pair(rng, left, right, self.augmentation)
         return {"left": to_chw(left), "right": to_chw(right), "disparity": torch.from_numpy(disparity),
                 "pair_id": pair.pair_id}

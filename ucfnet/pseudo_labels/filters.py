@@ -10,9 +10,14 @@ Each keeps a pixel when a confidence test passes; ``threshold`` is the filter's 
 * ``sgbm``: OpenCV SGBM's own disparity where its left-right check agrees within t px (the proxy
   labels of Tonioni et al. 2017 / Poggi et al. 2021, not the paper's method);
 * ``sgbm_area``: the network's disparity where SGBM passes its left-right check within 1 px *and*
-  the network agrees with SGBM within 1 px, together with every pixel where U_area < t.
+  the network agrees with SGBM within 1 px, together with every pixel where U_area < t;
+* ``teacher``: a teacher's precomputed disparity (:mod:`ucfnet.pseudo_labels.teacher_maps`) where it
+  passes each test its round switches on: its own left-right check within ``lrc_px``, the network's
+  agreement within ``agreement_px``, and the network's U_area < t (``area``). Its uncertainty map,
+  for the label metadata, is the disagreement ``|teacher − network|`` in px.
 
-The ``sgbm*`` filters need the pair's SGBM result (:func:`ucfnet.pseudo_labels.classical.pair_sgbm`).
+The ``sgbm*`` filters need the pair's SGBM result (:func:`ucfnet.pseudo_labels.classical.pair_sgbm`),
+``teacher`` the pair's :class:`~ucfnet.pseudo_labels.teacher_maps.TeacherView`.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from ucfnet.errors import ConfigError
 from ucfnet.inference.store import Prediction
 from ucfnet.metrics import disparity_metrics, valid_ground_truth
 from ucfnet.pseudo_labels.classical import DEFAULT_LRC_THRESHOLD, LRCResult, pair_sgbm
+from ucfnet.pseudo_labels.teacher_maps import TeacherView
 
 METHODS = FILTERS
 #: the network and SGBM agree when their disparities differ by at most this many pixels
@@ -67,8 +73,40 @@ def _need_sgbm(method: str, sgbm: LRCResult | None) -> LRCResult:
     return sgbm
 
 
-def filter_uncertainty(prediction: Prediction, method: str, sgbm: LRCResult | None = None) -> np.ndarray:
-    """The map a filter thresholds: σ, the area probability, or SGBM's LRC discrepancy (px)."""
+def _need_teacher(teacher: TeacherView | None) -> TeacherView:
+    if teacher is None:
+        raise ConfigError("filter method 'teacher' needs the pair's teacher maps; none were given")
+    return teacher
+
+
+def teacher_disagreement(prediction: Prediction, teacher: TeacherView) -> np.ndarray:
+    """``|teacher − network|`` in px; ``inf`` where the teacher has no disparity."""
+    has_label = valid_ground_truth(teacher.disparity)
+    gap = np.abs(teacher.disparity - np.asarray(prediction.disparity, dtype=np.float32))
+    return np.where(has_label, gap, np.inf).astype(np.float32)
+
+
+def teacher_mask(prediction: Prediction, teacher: TeacherView, threshold: float) -> np.ndarray:
+    """``teacher``: the teacher's valid pixels that pass every test its round switches on."""
+    keep = valid_ground_truth(teacher.disparity)
+    tests = teacher.tests
+    if tests.lrc_px is not None:
+        if teacher.discrepancy is None:
+            raise ConfigError("teacher.lrc_px needs the teacher's right-view maps; the pair's view has none")
+        keep &= teacher.discrepancy <= tests.lrc_px
+    if tests.agreement_px is not None:
+        keep &= teacher_disagreement(prediction, teacher) <= tests.agreement_px
+    if tests.area:
+        keep &= keep_below(prediction.disparity, _area_map(prediction, "teacher"), threshold)
+    return keep
+
+
+def filter_uncertainty(prediction: Prediction, method: str, sgbm: LRCResult | None = None,
+                       teacher: TeacherView | None = None) -> np.ndarray:
+    """The map a filter thresholds: σ, the area probability, SGBM's LRC discrepancy (px), or the
+    teacher's disagreement with the network (px)."""
+    if method == "teacher":
+        return teacher_disagreement(prediction, _need_teacher(teacher))
     if method == "pixel":
         return prediction.sigma
     if method in ("area", "sgbm_area"):
@@ -102,9 +140,12 @@ def sgbm_area_mask(disparity: np.ndarray, area: np.ndarray, sgbm_disparity: np.n
     return agrees | keep_below(disparity, area, threshold)
 
 
-def filter_mask(prediction: Prediction, method: str, threshold: float, sgbm: LRCResult | None = None) -> np.ndarray:
+def filter_mask(prediction: Prediction, method: str, threshold: float, sgbm: LRCResult | None = None,
+                teacher: TeacherView | None = None) -> np.ndarray:
     """Boolean H×W mask of the pixels the filter keeps as pseudo-labels."""
     check_filter(method, threshold)
+    if method == "teacher":
+        return teacher_mask(prediction, _need_teacher(teacher), threshold)
     if method == "sgbm":
         proxy = _need_sgbm(method, sgbm)
         return sgbm_lrc_mask(proxy.disparity, proxy.discrepancy, threshold)
@@ -116,10 +157,16 @@ def filter_mask(prediction: Prediction, method: str, threshold: float, sgbm: LRC
 
 
 def label_from_prediction(prediction: Prediction, method: str, threshold: float,
-                          sgbm: LRCResult | None = None) -> np.ndarray:
-    """The sparse pseudo-label: float32 H×W, 0 = no label; SGBM's disparity for ``sgbm``, else the network's."""
-    mask = filter_mask(prediction, method, threshold, sgbm)
-    source = _need_sgbm(method, sgbm).disparity if method == "sgbm" else prediction.disparity
+                          sgbm: LRCResult | None = None, teacher: TeacherView | None = None) -> np.ndarray:
+    """The sparse pseudo-label: float32 H×W, 0 = no label; SGBM's disparity for ``sgbm``, the teacher's for
+    ``teacher``, else the network's."""
+    mask = filter_mask(prediction, method, threshold, sgbm, teacher)
+    if method == "sgbm":
+        source = _need_sgbm(method, sgbm).disparity
+    elif method == "teacher":
+        source = _need_teacher(teacher).disparity
+    else:
+        source = prediction.disparity
     return np.where(mask, source, 0).astype(np.float32)
 
 

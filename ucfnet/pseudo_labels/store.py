@@ -14,7 +14,7 @@ The store of a round is a folder, replaced as a whole::
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -23,7 +23,7 @@ import pandas as pd
 import pyarrow as pa
 from tqdm import tqdm
 
-from ucfnet.config import SgbmParams
+from ucfnet.config import SgbmParams, TeacherParams
 from ucfnet.data.formats import KITTI_SCALE, read_disparity, write_kitti_disparity
 from ucfnet.data.pairs import StereoPair
 from ucfnet.errors import InputFileError
@@ -37,6 +37,7 @@ from ucfnet.pseudo_labels.filters import (
     label_quality,
     sgbm_for,
 )
+from ucfnet.pseudo_labels.teacher_maps import TeacherFolder, TeacherView
 
 PathLike = str | os.PathLike[str]
 
@@ -91,6 +92,17 @@ def _mean_median(values: np.ndarray) -> tuple[float, float]:
     return float(values.mean()), float(np.median(values))
 
 
+def _teacher_views(pairs: Sequence[StereoPair], method: str,
+                   teacher: TeacherParams | None) -> Callable[[StereoPair], TeacherView] | None:
+    """For ``method='teacher'``: a reader of each pair's teacher view, every pair's map found first."""
+    if method != "teacher":
+        return None
+    tests = teacher or TeacherParams()
+    folder = TeacherFolder.open(tests.maps)
+    keys = folder.keys(pairs)
+    return lambda pair: folder.view(pair, keys[pair.pair_id], tests)
+
+
 def write_round_labels(
     predictions_dir: PathLike,
     pairs: Sequence[StereoPair],
@@ -102,14 +114,17 @@ def write_round_labels(
     model_checksum: str,
     params_hash: str,
     sgbm: SgbmParams | None = None,
+    teacher: TeacherParams | None = None,
 ) -> pd.DataFrame:
     """Filter every pair's prediction into a KITTI PNG pseudo-label and write the round's store.
 
     ``out_dir`` is replaced as a whole (atomically). Labels ≥ :data:`KITTI_MAX_DISPARITY` cannot be
     stored; they are clipped and counted in ``n_clipped``. An image with no kept pixel is recorded
-    with density 0 and ``usable=False``.
+    with density 0 and ``usable=False``. ``teacher`` (its maps and tests) is read with ``method='teacher'``:
+    every pair's map is found before any label is made.
     """
     check_filter(method, threshold)
+    teacher_of = _teacher_views(pairs, method, teacher)
     predictions_dir = Path(predictions_dir)
     table = read_prediction_table(predictions_dir)
     npz_of = dict(zip(table["pair_id"], table["npz"]))
@@ -125,8 +140,9 @@ def write_round_labels(
             npz_path = predictions_dir / npz_of[pair.pair_id]
             prediction = read_prediction(npz_path)
             proxy = sgbm_for(pair, method, sgbm)
-            uncertainty = filter_uncertainty(prediction, method, proxy)
-            label = label_from_prediction(prediction, method, threshold, proxy)
+            view = teacher_of(pair) if teacher_of else None
+            uncertainty = filter_uncertainty(prediction, method, proxy, view)
+            label = label_from_prediction(prediction, method, threshold, proxy, view)
             label, n_clipped = _as_stored(label)
             name = f"{file_stem(pair.pair_id)}.png"
             write_kitti_disparity(tmp / name, label)

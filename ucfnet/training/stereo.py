@@ -22,12 +22,14 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import Any, get_args
 
 import torch
 from torch import nn
 from torch.utils.data import Dataset
 
+from ucfnet.config import RoundAugment
+from ucfnet.data.campaign_augment import GeneralisingAugment
 from ucfnet.data.pairs import StereoPair
 from ucfnet.data.torch_datasets import StereoTrainDataset
 from ucfnet.errors import ConfigError, DatasetError
@@ -41,14 +43,18 @@ REFINED_WEIGHTS: Mapping[str, float] = MappingProxyType({"refined": 1.0})
 
 
 def stereo_dataset(pairs: Sequence[StereoPair], crop_hw: tuple[int, int], *, augment: bool, seed: int,
-                   label_paths: Mapping[str, Path] | None = None, sampling: str = "pair") -> StereoTrainDataset:
-    """The training items of a stage: random crops, the paper's augmentation, GT or pseudo-labels,
-    one crop per pair an epoch or crops shared out by pixel count (``sampling``: ucfnet.data.sampling)."""
+                   label_paths: Mapping[str, Path] | None = None, sampling: str = "pair",
+                   augmentation: str = "paper") -> StereoTrainDataset:
+    """The training items of a stage: random crops, the paper's augmentation (``augmentation``
+    ``strong``: the campaign's), GT or pseudo-labels, one crop per pair an epoch or crops shared
+    out by pixel count (``sampling``: ucfnet.data.sampling)."""
     if label_paths is not None and not pairs:
         raise DatasetError("adaptation: no pair has a usable pseudo-label (every label was empty or "
                            "missing); expected at least one labelled pair")
-    return StereoTrainDataset(pairs, crop_hw, augment=augment, seed=seed, label_paths=label_paths,
-                              sampling=sampling)
+    if augmentation not in get_args(RoundAugment):
+        raise ConfigError(f"augmentation {augmentation!r}: expected one of {', '.join(get_args(RoundAugment))}")
+    return StereoTrainDataset(pairs, crop_hw, augment=augment, seed=seed, label_paths=label_paths, sampling=sampling,
+                              augmentation=GeneralisingAugment() if augmentation == "strong" else None)
 
 
 def stage_loss(weights: Mapping[str, float], max_disp: int) -> LossFn:
