@@ -256,6 +256,27 @@ def _export(args: argparse.Namespace) -> None:
         print(f"onnxruntime vs PyTorch on {check_left.name}: max |Δ disparity| {delta:.2e} px")
 
 
+def _teach(args: argparse.Namespace) -> None:
+    from ucfnet.inference.folder import dataset_pairs_for_inference
+    from ucfnet.interop.onnx_teacher import OnnxTeacher, OnnxTeacherSpec, write_teacher_maps
+    from ucfnet.io.pixel_limit import set_max_pixels
+
+    set_max_pixels(args.max_pixels)
+    _output_folder(args.out, "--out")
+    pairs: dict[str, object] = {}
+    for spec in args.dataset:
+        _spec_scale_fits(spec, args.data_root)
+        pairs.update((pair.pair_id, pair) for pair in dataset_pairs_for_inference(spec, args.data_root))
+    spec = OnnxTeacherSpec(left_input=args.left_input, right_input=args.right_input, output=args.output,
+                           normalise=args.normalise, multiple=args.multiple, sign=-1 if args.negate else 1)
+    teachers = [OnnxTeacher(model, spec, threads=args.threads) for model in args.onnx]
+    record = write_teacher_maps(teachers, list(pairs.values()), args.out, right_view=args.right_view)
+    views = "left- and right-view maps" if args.right_view else "left-view maps"
+    models = ", ".join(str(model) for model in args.onnx)
+    print(f"{args.out}: {record['n_pairs']} pairs' {views} from {models} in {record['seconds']:.1f} s; rounds"
+          f" read it as teacher.maps: {args.out}")
+
+
 def _check_pair_size(left: Path, right: Path, height: int, width: int) -> None:
     """Refuse a --check pair that is not of the graph's fixed size, before exporting."""
     from ucfnet.data.formats import image_size
@@ -288,13 +309,45 @@ def _range_check_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def _runtime_arguments(parser: argparse.ArgumentParser) -> None:
-    from ucfnet.io.pixel_limit import DEFAULT_MAX_PIXELS
     from ucfnet.runtime.precision import PRECISIONS
 
     parser.add_argument("--precision", choices=PRECISIONS, default="fp32",
                         help="prediction arithmetic: fp32, or bf16 autocast (default: fp32)")
+    _max_pixels_argument(parser)
+
+
+def _max_pixels_argument(parser: argparse.ArgumentParser) -> None:
+    from ucfnet.io.pixel_limit import DEFAULT_MAX_PIXELS
+
     parser.add_argument("--max-pixels", type=_positive_int, default=DEFAULT_MAX_PIXELS,
                         help=f"refuse an image above this many pixels, from its header (default: {DEFAULT_MAX_PIXELS})")
+
+
+def _teach_parser(sub: argparse._SubParsersAction) -> None:
+    teach = sub.add_parser("teach", help="an ONNX stereo model's disparity maps for every pair: a teacher's folder"
+                                         " (rounds.rK.teacher.maps)")
+    teach.add_argument("--onnx", required=True, type=Path, action="append",
+                       help="the teacher, an ONNX stereo model (.onnx); repeat for graphs of several fixed sizes"
+                            " (each pair goes to the smallest that holds it)")
+    teach.add_argument("--dataset", required=True, action="append",
+                       help="a dataset spec whose pairs it labels (repeat for several; SPEC?scale=S: seen at S)")
+    teach.add_argument("--out", required=True, type=Path, help="the maps folder to write (replaced as a whole)")
+    teach.add_argument("--left-input", default=None, help="the graph's left image input (default: its first)")
+    teach.add_argument("--right-input", default=None, help="the graph's right image input (default: its second)")
+    teach.add_argument("--output", default=None, help="the graph's disparity output (default: its first)")
+    teach.add_argument("--normalise", choices=("unit", "byte", "imagenet"), default="unit",
+                       help="pixels as the model wants them: unit RGB [0, 1] (ucfnet export), byte [0, 255],"
+                            " imagenet mean/std (default: unit)")
+    teach.add_argument("--multiple", type=_positive_int, default=32,
+                       help="pad the images to a multiple of this where the graph's size is free (default: 32)")
+    teach.add_argument("--negate", action="store_true", help="the output is horizontal flow (negative disparity)")
+    teach.add_argument("--right-view", action="store_true",
+                       help="also the right-view maps (the mirrored, swapped pair) in right/: the teacher's own"
+                            " left-right check, teacher.lrc_px")
+    teach.add_argument("--threads", type=int, default=0, help="onnxruntime threads (default: 0, its own)")
+    teach.add_argument("--data-root", type=Path, default=Path("data"), help="where built-in datasets live")
+    _max_pixels_argument(teach)
+    teach.set_defaults(run=_teach)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -379,6 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--max-pixels", type=_positive_int, default=DEFAULT_MAX_PIXELS,
                         help=f"refuse a graph above this many pixels (default: {DEFAULT_MAX_PIXELS})")
     export.set_defaults(run=_export)
+    _teach_parser(sub)
     campaign = sub.add_parser("campaign", help="resume the pre-training campaign from weights/campaign/ for one piece")
     campaign.add_argument("--dir", type=Path, default=Path("weights/campaign"), help="the campaign's folder")
     campaign.add_argument("--hours", type=float, default=2.4, help="the piece's length (default: 2.4)")

@@ -394,8 +394,8 @@ def check_ucfnet(command: Command) -> None:
 
     argparse_exit(command.where, "ucfnet", parse)
     assert args is not None
-    spec = getattr(args, "dataset", None)
-    if spec is not None:
+    specs = getattr(args, "dataset", None)
+    for spec in [specs] if isinstance(specs, str) else specs or []:  # ``teach`` takes --dataset repeated
         try:
             split_options(spec)
         except DatasetError as error:
