@@ -191,6 +191,7 @@ stages:
       - ucfnet/data/formats.py
       - ucfnet/data/generated.py
       - ucfnet/data/manifest.py
+      - ucfnet/data/mixing.py
       - ucfnet/data/pairs.py
       - ucfnet/data/rescale.py
       - ucfnet/data/sampling.py
@@ -291,6 +292,7 @@ stages:
       - ucfnet/data/campaign_augment.py
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
+      - ucfnet/data/mixing.py
       - ucfnet/data/pairs.py
       - ucfnet/data/rescale.py
       - ucfnet/data/sampling.py
@@ -768,6 +770,7 @@ stages:
       - ucfnet/data/campaign_augment.py
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
+      - ucfnet/data/mixing.py
       - ucfnet/data/pairs.py
       - ucfnet/data/rescale.py
       - ucfnet/data/sampling.py

@@ -5,10 +5,8 @@ from __future__ import annotations
 
 import logging
 
-from ucfnet.config import Params, RoundParams, params_hash
+from ucfnet.config import params_hash
 from ucfnet.data.mixing import SourceMixedDataset
-from ucfnet.data.pairs import StereoPair
-from ucfnet.data.torch_datasets import StereoTrainDataset
 from ucfnet.io.atomic import atomic_copy
 from ucfnet.io.checkpoints import load_checkpoint, save_checkpoint
 from ucfnet.io.checksums import file_checksum
@@ -19,22 +17,9 @@ from ucfnet.runtime.paths import METRICS, round_dir
 from ucfnet.runtime.resume import finish_training, resume_path
 from ucfnet.runtime.stage import parse_round, run_stage, start_stage
 from ucfnet.training.schedules import AdaptSchedule, LoopOptions
-from ucfnet.training.stereo import adapt, stereo_dataset
+from ucfnet.training.stereo import adapt, round_dataset
 
 log = logging.getLogger("ucfnet.stages.adapt")
-
-
-def round_dataset(params: Params, round_params: RoundParams, pairs: list[StereoPair],
-                  labels: dict) -> StereoTrainDataset | SourceMixedDataset:
-    """The round's training items: its labelled target pairs, source crops mixed in at ``source_fraction``."""
-    seed = params.common.seed
-    target = stereo_dataset(pairs, round_params.crop, augment=True, seed=seed, label_paths=labels,
-                            sampling=round_params.sampling, augmentation=round_params.augment)
-    if round_params.source_fraction == 0:
-        return target
-    source = stereo_dataset(dataset_pairs(params.pretrain.dataset, "source"), round_params.crop, augment=True,
-                            seed=seed, augmentation=round_params.augment)
-    return SourceMixedDataset(target, source, round_params.source_fraction, seed)
 
 
 def main() -> None:
@@ -54,7 +39,8 @@ def main() -> None:
         return
     checkpoint = load_checkpoint(round_params.init_model)
     stereo, area = checkpoint.stereo, checkpoint.area
-    dataset = round_dataset(params, round_params, pairs, labels)
+    source_pairs = dataset_pairs(params.pretrain.dataset, "source") if round_params.source_fraction else []
+    dataset = round_dataset(round_params, pairs, labels, source_pairs=source_pairs, seed=params.common.seed)
     schedule = AdaptSchedule.from_params(
         round_params, len(dataset), area_net=params.area_net, stage_weights=params.pretrain.loss_weights,
         refinement=stereo.config.get("refinement", True), has_area=area is not None,

@@ -14,10 +14,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
+from ucfnet.data.formats import read_kitti_disparity
+from ucfnet.inference.store import read_prediction, read_prediction_table
 from ucfnet.io.checkpoints import load_checkpoint
+from ucfnet.pseudo_labels.store import read_label_table
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ROOT / "tests" / "fixtures" / "params_tiny.yaml"
@@ -191,6 +195,38 @@ def test_threshold_change_reruns_round_two_onward(project: Path, first_repro: su
     # validate checks every edit; its output is unchanged, so only the stages reading the key re-run
     assert ran_stages(result.stdout) == ROUND_TWO_ON
     run(["git", "checkout", "--", "params.yaml", "dvc.lock"], project)
+    run(["dvc", "checkout", "-q"], project, check=False)
+
+
+def test_a_teacher_labels_round_two(project: Path, first_repro: subprocess.CompletedProcess[str]) -> None:
+    """Round 2 on a teacher's folder of maps (here: round 2's predictions, 0.25 px off): only round 2 on
+    re-runs, its labels are the teacher's where the network agrees, and a missing map stops it in one line."""
+    table = read_prediction_table(project / "runs/rounds/r2/predictions")
+    teacher = project / "data" / "teachers" / "t"
+    teacher.mkdir(parents=True)
+    maps = {}
+    for pair_id, npz in zip(table["pair_id"], table["npz"]):
+        maps[pair_id] = read_prediction(project / "runs/rounds/r2/predictions" / npz).disparity + 0.25
+        np.save(teacher / f"{pair_id}.npy", maps[pair_id])
+    params = yaml.safe_load((project / "params.yaml").read_text())
+    params["rounds"]["r2"].update(filter="teacher")
+    params["rounds"]["r2"]["teacher"].update(maps="data/teachers/t", agreement_px=1.0)
+    params["mono"].update(filter="area", threshold=0.2)
+    (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    result = run(["dvc", "repro"], project)
+    assert ran_stages(result.stdout) == ROUND_TWO_ON
+    labels = read_label_table(project / "runs/rounds/r2/labels")
+    assert set(labels["filter"]) == {"teacher"} and (labels["density"] > 0.5).all()
+    first = labels.iloc[0]
+    stored = read_kitti_disparity(project / "runs/rounds/r2/labels" / first["label_path"])
+    kept = stored > 0
+    np.testing.assert_allclose(stored[kept], maps[first["pair_id"]][kept], atol=1 / 256)
+
+    (teacher / f"{first['pair_id']}.npy").unlink()
+    failed = run(["dvc", "repro", "filter@r2"], project, check=False)
+    assert failed.returncode != 0 and f"no teacher map for pair {first['pair_id']}" in failed.stdout + failed.stderr
+    shutil.rmtree(teacher)
+    run(["git", "checkout", "HEAD", "--", "."], project)
     run(["dvc", "checkout", "-q"], project, check=False)
 
 

@@ -28,8 +28,9 @@ import torch
 from torch import nn
 from torch.utils.data import Dataset
 
-from ucfnet.config import RoundAugment
+from ucfnet.config import RoundAugment, RoundParams
 from ucfnet.data.campaign_augment import GeneralisingAugment
+from ucfnet.data.mixing import SourceMixedDataset
 from ucfnet.data.pairs import StereoPair
 from ucfnet.data.torch_datasets import StereoTrainDataset
 from ucfnet.errors import ConfigError, DatasetError
@@ -55,6 +56,19 @@ def stereo_dataset(pairs: Sequence[StereoPair], crop_hw: tuple[int, int], *, aug
         raise ConfigError(f"augmentation {augmentation!r}: expected one of {', '.join(get_args(RoundAugment))}")
     return StereoTrainDataset(pairs, crop_hw, augment=augment, seed=seed, label_paths=label_paths, sampling=sampling,
                               augmentation=GeneralisingAugment() if augmentation == "strong" else None)
+
+
+def round_dataset(round_params: RoundParams, pairs: Sequence[StereoPair], labels: Mapping[str, Path], *,
+                  source_pairs: Sequence[StereoPair], seed: int) -> StereoTrainDataset | SourceMixedDataset:
+    """A round's training items: its labelled target pairs, with crops of ``source_pairs`` (their ground
+    truth) mixed in at ``source_fraction`` of each epoch (none at 0)."""
+    target = stereo_dataset(pairs, round_params.crop, augment=True, seed=seed, label_paths=labels,
+                            sampling=round_params.sampling, augmentation=round_params.augment)
+    if round_params.source_fraction == 0:
+        return target
+    source = stereo_dataset(source_pairs, round_params.crop, augment=True, seed=seed,
+                            augmentation=round_params.augment)
+    return SourceMixedDataset(target, source, round_params.source_fraction, seed)
 
 
 def stage_loss(weights: Mapping[str, float], max_disp: int) -> LossFn:
