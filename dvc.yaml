@@ -507,7 +507,7 @@ stages:
         - data/synthetic               # the images: the sgbm filters match them
         - data/middlebury-motorcycle
         - runs/rounds/${key}/predictions
-        - ${item.teacher.maps}         # a teacher's maps (filter: teacher); data/teachers by default
+        - ${item.teacher.maps}         # a teacher's maps (filter: teacher); data/teachers/none by default
       params:
         - rounds.${key}.filter
         - rounds.${key}.threshold

@@ -109,7 +109,7 @@ rounds:
                           # forgetting, docs/training.md)
     l2sp: 0.0             # weight of L2-SP toward the round's start weights (not the paper)
     teacher:              # filter: teacher only: a folder of a teacher's maps and the tests
-      maps: data/teachers  # its pixels pass (docs/teacher.md); null/false = off
+      maps: data/teachers/none  # its pixels pass (docs/teacher.md); null/false = off
       lrc_px: null
       agreement_px: null
       area: false
@@ -135,7 +135,7 @@ rounds:
     source_fraction: 0.5
     l2sp: 0.0
     teacher:
-      maps: data/teachers
+      maps: data/teachers/none
       lrc_px: null
       agreement_px: null
       area: false

@@ -99,7 +99,7 @@ rounds:
     source_fraction: 0.0  # of each epoch: source crops with ground truth mixed in (not the paper)
     l2sp: 0.0             # weight of L2-SP toward the round's start weights (not the paper)
     teacher:              # filter: teacher only: a folder of a teacher's maps and the tests
-      maps: data/teachers  # its pixels pass (docs/teacher.md); null/false = off
+      maps: data/teachers/none  # its pixels pass (docs/teacher.md); null/false = off
       lrc_px: null
       agreement_px: null
       area: false
@@ -122,7 +122,7 @@ rounds:
     source_fraction: 0.0
     l2sp: 0.0
     teacher:
-      maps: data/teachers
+      maps: data/teachers/none
       lrc_px: null
       agreement_px: null
       area: false

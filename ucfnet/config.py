@@ -215,9 +215,10 @@ def _check_threshold(label_filter: str, threshold: float) -> None:
         raise ValueError(f"an area threshold must lie in (0, 1) (got {threshold})")
 
 
-#: where teachers' map folders live unless a round names another (a folder of the repository, so the
-#: filter stages can always depend on it)
-TEACHERS_DIR = "data/teachers"
+#: a round's teacher folder unless it names one: a committed folder without maps (``data/teachers/NAME``
+#: beside it holds each teacher), so every filter stage can depend on its round's folder and a new teacher
+#: re-runs only the rounds that name it
+TEACHERS_DIR = "data/teachers/none"
 
 
 class TeacherParams(Section):
