@@ -142,3 +142,13 @@ def test_a_variant_names_the_schedule_settings_it_does_not_share_with_the_defaul
         "r1 `sgbm_area` t = 0.2, r2 `sgbm_area` t = 0.2, r1 lr 0.0005, batch_norm train, source_fraction 0.0,"
         " r2 batch_norm train")
     assert variant_name(payload, "old") == "r1 `sgbm_area` t = 0.2, r2 `sgbm_area` t = 0.2"
+
+
+def test_a_round_option_an_experiment_predates_counts_as_its_default():
+    assert ran_value({}, "rounds.r1.l2sp") == 0.0
+    assert ran_value({}, "rounds.r2.augment") == "paper"
+    assert ran_value({}, "rounds.r1.teacher.maps") == "data/teachers/none"  # a key of a section
+    assert ran_value({}, "rounds.r1.teacher.lrc_px") is None
+    assert ran_value({"rounds.r1.l2sp": 0.5}, "rounds.r1.l2sp") == 0.5
+    assert ran_value({}, "rounds.r1.predict_model") is None  # required: no default to count as
+    assert ran_value({}, "model.width") is None

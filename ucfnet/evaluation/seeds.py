@@ -259,12 +259,18 @@ def experiments_from_payload(payload: Mapping[str, Any]) -> list[Experiment]:
 
 def ran_value(ran: Mapping[str, Any], key: str) -> Any:
     """The value of ``key`` an experiment ran (``ran``: its flat params): its own, or for a round
-    option added after it ran (``rounds.rK.l2sp``) that option's schema default; None when neither."""
+    option added after it ran (``rounds.rK.l2sp``, or a key of a section, ``rounds.rK.teacher.maps``)
+    that option's schema default; None when neither."""
     if key in ran:
         return ran[key]
     parts = key.split(".")
-    field = RoundParams.model_fields.get(parts[-1]) if len(parts) == 3 and parts[0] == "rounds" else None
-    return None if field is None or field.is_required() else field.default
+    field = RoundParams.model_fields.get(parts[2]) if len(parts) >= 3 and parts[0] == "rounds" else None
+    if field is None or field.is_required():
+        return None
+    value = field.get_default(call_default_factory=True)
+    for part in parts[3:]:
+        value = getattr(value, part, None)
+    return value
 
 
 def default_variant(payload: Mapping[str, Any], params: Mapping[str, Any]) -> str | None:
