@@ -37,7 +37,7 @@ from tqdm import tqdm
 from ucfnet.data.formats import read_image, write_pfm
 from ucfnet.data.pairs import StereoPair
 from ucfnet.data.rescale import disparity_to_input, resize_image, scaled_size
-from ucfnet.errors import InputFileError
+from ucfnet.errors import InputFileError, UCFNetError
 from ucfnet.inference.store import file_stem
 from ucfnet.interop.onnx_export import onnx_session
 from ucfnet.io.atomic import atomic_directory
@@ -82,9 +82,9 @@ class OnnxTeacher:
                                  " positive multiple and a sign of 1 or -1)")
         try:
             self.session = onnx_session(self.path, threads)
+        except UCFNetError:  # onnxruntime missing: the export extra's one line
+            raise
         except Exception as error:  # onnxruntime raises its own types for a file it cannot load
-            if isinstance(error, InputFileError):
-                raise
             raise InputFileError(f"{self.path}: onnxruntime cannot load it ({error})") from None
         self.spec = spec
         inputs = {node.name: node for node in self.session.get_inputs()}
