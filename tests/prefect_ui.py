@@ -85,6 +85,10 @@ def prefect_server(home: Path, timeout: float = 180.0) -> Iterator[str]:
             server.wait()
 
 
+# The report's images on the artifact's page: PNGs embedded as data URIs.
+_REPORT_IMAGES = "[...document.images].filter(i => i.src.startsWith('data:image/png'))"
+
+
 @dataclass
 class PageLook:
     """What the flow run's page showed: its text on each tab, the report images that rendered, and
@@ -184,9 +188,12 @@ def look_at_flow_run(base: str, flow_run_id: str, run_name: str, task_name: str,
             snap(page, "flow-run-artifacts")
             page.get_by_text(images_key).first.click(timeout=timeout_ms)
             page.locator("img[src^='data:image/png']").first.wait_for(timeout=timeout_ms)
+            # An image in the DOM may not be decoded yet (on a loaded machine, seconds later):
+            # wait until every one has loaded or failed, then count those that decoded.
+            page.wait_for_function(f"() => {_REPORT_IMAGES}.every(i => i.complete)", timeout=timeout_ms)
             look.rendered_images = page.evaluate(
-                "() => [...document.images].filter(i => i.src.startsWith('data:image/png') && i.naturalWidth > 0)"
-                ".length"
+                f"async () => (await Promise.all({_REPORT_IMAGES}.map(i => i.decode().then(() => i.naturalWidth > 0,"
+                " () => false)))).filter(Boolean).length"
             )
             look.texts["images"] = page.inner_text("body")
             snap(page, "artifact-report-images")
