@@ -18,7 +18,9 @@ import numpy as np
 import pytest
 import yaml
 
-from ucfnet.data.formats import read_kitti_disparity
+from ucfnet.config import load_params
+from ucfnet.data.formats import read_kitti_disparity, read_pfm
+from ucfnet.data.rescale import scaled_size
 from ucfnet.inference.store import read_prediction, read_prediction_table
 from ucfnet.io.checkpoints import load_checkpoint
 from ucfnet.pseudo_labels.store import read_label_table
@@ -198,33 +200,51 @@ def test_threshold_change_reruns_round_two_onward(project: Path, first_repro: su
     run(["dvc", "checkout", "-q"], project, check=False)
 
 
-def test_a_teacher_labels_round_two(project: Path, first_repro: subprocess.CompletedProcess[str]) -> None:
-    """Round 2 on a teacher's folder of maps (here: round 2's predictions, 0.25 px off): only round 2 on
-    re-runs, its labels are the teacher's where the network agrees, and a missing map stops it in one line."""
+def test_the_teacher_recipe_of_docs_teacher_md_on_round_two(
+    project: Path, first_repro: subprocess.CompletedProcess[str], tmp_path: Path,
+) -> None:
+    """docs/teacher.md's ONNX recipe, command by command, on the tiny project's round 2: ``ucfnet export``
+    of the model that predicts round 2 (one fixed-size graph a target size), ``ucfnet teach`` into
+    ``data/teachers/NAME``, ``dvc add``, ``dvc exp run -S …``. Only round 2 on re-runs; the teacher's
+    maps are that network's own predictions (the ONNX route changes nothing); its labels are the round's;
+    a missing map stops ``filter@r2`` in one line naming the pair."""
+    pytest.importorskip("onnxruntime")
+    params = load_params(project / "params.yaml")
     table = read_prediction_table(project / "runs/rounds/r2/predictions")
-    teacher = project / "data" / "teachers" / "t"
-    teacher.mkdir(parents=True)
-    maps = {}
-    for pair_id, npz in zip(table["pair_id"], table["npz"]):
-        maps[pair_id] = read_prediction(project / "runs/rounds/r2/predictions" / npz).disparity + 0.25
-        np.save(teacher / f"{pair_id}.npy", maps[pair_id])
-    params = yaml.safe_load((project / "params.yaml").read_text())
-    params["rounds"]["r2"].update(filter="teacher")
-    params["rounds"]["r2"]["teacher"].update(maps="data/teachers/t", agreement_px=1.0)
-    params["mono"].update(filter="area", threshold=0.2)
-    (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    result = run(["dvc", "repro"], project)
+    sizes = sorted({scaled_size(h, w, scale) for h, w, scale in zip(table["height"], table["width"], table["scale"])})
+    graphs = []
+    for height, width in sizes:
+        graphs.append(tmp_path / f"teacher-{height}x{width}.onnx")
+        run(["ucfnet", "export", "--checkpoint", params.rounds["r2"].predict_model, "--format", "onnx",
+             "--height", str(height), "--width", str(width), str(graphs[-1])], project)
+    specs = [spec for spec in params.targets if not spec.startswith("pairs:")]
+    run(["ucfnet", "teach", *[arg for graph in graphs for arg in ("--onnx", str(graph))],
+         *[arg for spec in specs for arg in ("--dataset", spec)], "--out", "data/teachers/release", "--right-view"],
+        project)
+    run(["dvc", "add", "data/teachers/release"], project)
+    overrides = ["rounds.r2.filter=teacher", "rounds.r2.teacher.maps=data/teachers/release",
+                 "rounds.r2.teacher.agreement_px=1.0", "mono.filter=area", "mono.threshold=0.2"]
+    result = run(["dvc", "exp", "run", *[arg for kv in overrides for arg in ("-S", kv)], "--name", "teacher-onnx"],
+                 project)
     assert ran_stages(result.stdout) == ROUND_TWO_ON
+
+    teacher = project / "data" / "teachers" / "release"
+    for pair_id, npz in zip(table["pair_id"], table["npz"]):
+        network = read_prediction(project / "runs/rounds/r2/predictions" / npz).disparity
+        taught = read_pfm(teacher / f"{pair_id}.pfm")
+        assert taught.shape == network.shape, pair_id
+        assert np.median(np.abs(taught - network)) < 0.01, pair_id
     labels = read_label_table(project / "runs/rounds/r2/labels")
     assert set(labels["filter"]) == {"teacher"} and (labels["density"] > 0.5).all()
     first = labels.iloc[0]
     stored = read_kitti_disparity(project / "runs/rounds/r2/labels" / first["label_path"])
     kept = stored > 0
-    np.testing.assert_allclose(stored[kept], maps[first["pair_id"]][kept], atol=1 / 256)
+    np.testing.assert_allclose(stored[kept], read_pfm(teacher / f"{first['pair_id']}.pfm")[kept], atol=1 / 256)
 
-    (teacher / f"{first['pair_id']}.npy").unlink()
+    (teacher / f"{first['pair_id']}.pfm").unlink()
     failed = run(["dvc", "repro", "filter@r2"], project, check=False)
     assert failed.returncode != 0 and f"no teacher map for pair {first['pair_id']}" in failed.stdout + failed.stderr
+    run(["dvc", "remove", "data/teachers/release.dvc"], project)
     shutil.rmtree(teacher)
     run(["git", "checkout", "HEAD", "--", "."], project)
     run(["dvc", "checkout", "-q"], project, check=False)
