@@ -32,12 +32,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ucfnet.data.formats import read_image, write_pfm
-from ucfnet.data.rescale import disparity_to_input, resize_image
+from ucfnet.data.formats import write_pfm
 from ucfnet.inference.folder import dataset_pairs_for_inference
 from ucfnet.inference.store import file_stem
+from ucfnet.interop.teacher_run import pair_maps
 from ucfnet.io.atomic import atomic_directory
-from ucfnet.pseudo_labels.classical import flip_columns
 from ucfnet.pseudo_labels.teacher_maps import RIGHT_FOLDER
 
 MAX_DISP = 192
@@ -110,19 +109,11 @@ def main() -> None:
         if args.right_view:
             (tmp / RIGHT_FOLDER).mkdir()
         for pair in tqdm(pairs.values(), desc="psmnet", unit="pair"):
-            left, right = read_image(pair.left), read_image(pair.right)
-            if pair.scale != 1.0:  # seen at its spec's ?scale=, written at the input resolution
-                left, right = resize_image(left, pair.scale), resize_image(right, pair.scale)
-            size = (pair.height, pair.width)
-
-            def at_input(disparity: np.ndarray, size: tuple[int, int] = size, scale: float = pair.scale) -> np.ndarray:
-                return disparity if scale == 1.0 else disparity_to_input(disparity, size, scale)
-
+            left_map, right_map = pair_maps(pair, lambda left, right: predict(network, left, right), args.right_view)
             name = f"{file_stem(pair.pair_id)}.pfm"
-            write_pfm(tmp / name, at_input(predict(network, left, right)))
-            if args.right_view:
-                write_pfm(tmp / RIGHT_FOLDER / name,
-                          at_input(flip_columns(predict(network, flip_columns(right), flip_columns(left)))))
+            write_pfm(tmp / name, left_map)
+            if right_map is not None:
+                write_pfm(tmp / RIGHT_FOLDER / name, right_map)
     seconds = time.perf_counter() - start
     print(f"{args.out}: {len(pairs)} pairs in {seconds:.1f} s ({seconds / len(pairs):.2f} s a pair)")
 

@@ -34,15 +34,15 @@ from typing import Literal
 import numpy as np
 from tqdm import tqdm
 
-from ucfnet.data.formats import read_image, write_pfm
+from ucfnet.data.formats import write_pfm
 from ucfnet.data.pairs import StereoPair
-from ucfnet.data.rescale import disparity_to_input, resize_image, scaled_size
+from ucfnet.data.rescale import scaled_size
 from ucfnet.errors import InputFileError, UCFNetError
 from ucfnet.inference.store import file_stem
 from ucfnet.interop.onnx_export import onnx_session
+from ucfnet.interop.teacher_run import pair_maps
 from ucfnet.io.atomic import atomic_directory
 from ucfnet.io.checksums import file_checksum
-from ucfnet.pseudo_labels.classical import flip_columns
 from ucfnet.pseudo_labels.teacher_maps import RIGHT_FOLDER
 
 PathLike = str | os.PathLike[str]
@@ -147,19 +147,12 @@ class OnnxTeacher:
 
     def pair_maps(self, pair: StereoPair, right_view: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """The pair's left-view map (and right-view map), at its input resolution, seen at its scale."""
-        left, right = read_image(pair.left), read_image(pair.right)
-        if pair.scale != 1.0:
-            left, right = resize_image(left, pair.scale), resize_image(right, pair.scale)
-        size = (pair.height, pair.width)
-        maps = [self.disparity(left, right)]
-        if right_view:  # mirrored and swapped, the right view becomes a left view
-            maps.append(flip_columns(self.disparity(flip_columns(right), flip_columns(left))))
-        maps = [disparity_to_input(m, size, pair.scale) if pair.scale != 1.0 else m for m in maps]
-        for disparity in maps:
-            if not np.isfinite(disparity).all():
+        left_map, right_map = pair_maps(pair, self.disparity, right_view)
+        for disparity in (left_map, right_map):
+            if disparity is not None and not np.isfinite(disparity).all():
                 raise InputFileError(f"{self.path}: non-finite disparity for pair {pair.pair_id} ({pair.left});"
                                      f" check its description ({self.output_name!r}, {self.spec.normalise})")
-        return maps[0], maps[1] if right_view else None
+        return left_map, right_map
 
 
 def teacher_for(teachers: Sequence[OnnxTeacher], pair: StereoPair) -> OnnxTeacher:
