@@ -684,6 +684,7 @@ stages:
         - rounds.${key}.sampling
         - rounds.${key}.batch_norm
         - rounds.${key}.augment
+        - rounds.${key}.trunk
         - rounds.${key}.source_fraction
         - rounds.${key}.l2sp
         - pretrain.dataset

@@ -105,6 +105,8 @@ rounds:
     batch_size: 2
     batch_norm: frozen    # every batch norm's statistics kept while adapting (paper: train; not the paper's)
     augment: paper        # strong: the campaign's augmentation of the student's view (not the paper)
+    trunk: all            # the part of the trunk that adapts: all (the paper), features (the 2-D
+                          # extractor alone) or volumes (all after it); the rest stays the start's
     source_fraction: 0.5  # of each epoch: source crops with ground truth mixed in (not the paper; both against
                           # forgetting, docs/training.md)
     l2sp: 0.0             # weight of L2-SP toward the round's start weights (not the paper)
@@ -132,6 +134,7 @@ rounds:
     batch_size: 2
     batch_norm: frozen
     augment: paper
+    trunk: all
     source_fraction: 0.5
     l2sp: 0.0
     teacher:

@@ -94,6 +94,7 @@ rounds:
     batch_size: 16        # global batch (paper)
     batch_norm: train     # frozen: every batch norm's statistics fixed while adapting (not the paper)
     augment: paper
+    trunk: all
     source_fraction: 0.0  # of each epoch: source crops with ground truth mixed in (not the paper)
     l2sp: 0.0             # weight of L2-SP toward the round's start weights (not the paper)
     teacher:              # filter: teacher only: a folder of a teacher's maps and the tests
@@ -117,6 +118,7 @@ rounds:
     batch_size: 16        # global batch (paper)
     batch_norm: train
     augment: paper
+    trunk: all
     source_fraction: 0.0
     l2sp: 0.0
     teacher:

@@ -9,8 +9,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ucfnet.config import ModelParams, load_params, params_hash, parse_params
+from ucfnet.config import ModelParams, RoundParams, load_params, params_hash, parse_params
 from ucfnet.errors import ConfigError
+from ucfnet.models.stereo.network import TRUNK_PARTS
 from ucfnet.models.stereo.uncertainty import PIXEL_UNCERTAINTIES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -104,6 +105,7 @@ def test_params_hash_is_stable_and_sensitive(default_params: dict) -> None:
         ("rounds.r1.source_fraction", 0.95, "rounds.r1.source_fraction"),
         ("rounds.r2.l2sp", -1.0, "rounds.r2.l2sp"),
         ("rounds.r1.batch_norm", "eval", "rounds.r1.batch_norm"),
+        ("rounds.r2.trunk", "heads", "rounds.r2.trunk"),
     ],
 )
 def test_proxy_and_schedule_keys_are_checked(default_params: dict, key: str, value: object, message: str) -> None:
@@ -177,6 +179,10 @@ def test_the_sigma_read_outs_params_accept_are_the_networks() -> None:
     # config.py types them without importing torch; the network's tuple is the list of record
     annotation = ModelParams.model_fields["pixel_uncertainty"].annotation
     assert typing.get_args(annotation) == PIXEL_UNCERTAINTIES
+
+
+def test_the_trunk_parts_a_round_accepts_are_the_networks() -> None:
+    assert typing.get_args(RoundParams.model_fields["trunk"].annotation) == TRUNK_PARTS
 
 
 @pytest.mark.parametrize(("key", "spec"), [("targets", ["synthetic-target", "pairs:cam?scale=2"]),

@@ -206,6 +206,9 @@ SAMPLINGS: tuple[str, ...] = get_args(Sampling)
 BatchNormMode = Literal["train", "frozen"]
 #: a round's augmentation of the student's view: the paper's, or the campaign's stronger one (``strong``)
 RoundAugment = Literal["paper", "strong"]
+#: what of the trunk a round adapts: all of it (the paper), the 2-D feature extractor alone, or all after it
+#: (the network's TRUNK_PARTS, typed here without importing torch)
+TrunkPart = Literal["all", "features", "volumes"]
 #: the most of a round's epoch that source crops may take (``rounds.rK.source_fraction``)
 MAX_SOURCE_FRACTION = 0.9
 
@@ -247,6 +250,7 @@ class RoundParams(Section):
     sampling: Sampling = "pair"
     batch_norm: BatchNormMode = "train"
     augment: RoundAugment = "paper"  # strong: the campaign's augmentation of the student's view (labels: clean pairs)
+    trunk: TrunkPart = "all"  # the part of the trunk its trunk phase trains; the rest stays the start model's
     source_fraction: Annotated[float, Field(ge=0, le=MAX_SOURCE_FRACTION)] = 0.0  # of an epoch: source crops, GT
     l2sp: Annotated[float, Field(ge=0)] = 0.0  # weight of sum ||w - w_start||^2 over the phase's parameters
     teacher: TeacherParams = Field(default_factory=TeacherParams)  # read with filter: teacher

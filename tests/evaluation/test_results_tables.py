@@ -135,12 +135,12 @@ def test_a_variant_names_the_schedule_settings_it_does_not_share_with_the_defaul
     rule = {f"rounds.{name}.{key}": value for name in ("r1", "r2")
             for key, value in (("filter", "sgbm_area"), ("threshold", 0.2), ("init_model", name), ("lr", 1e-4))}
     default = {**rule, "rounds.r1.batch_norm": "frozen", "rounds.r2.batch_norm": "frozen",
-               "rounds.r1.source_fraction": 0.5, "rounds.r2.source_fraction": 0.0}
+               "rounds.r1.source_fraction": 0.5, "rounds.r2.source_fraction": 0.0, "rounds.r1.trunk": "volumes"}
     older = {**rule, "rounds.r1.lr": 0.0005}  # ran before the remedies existed: they were off
     payload = {"experiments": [{"variant": "new", "params": default}, {"variant": "old", "params": older}]}
     assert variant_name(payload, "old", default=default) == (
-        "r1 `sgbm_area` t = 0.2, r2 `sgbm_area` t = 0.2, r1 lr 0.0005, batch_norm train, source_fraction 0.0,"
-        " r2 batch_norm train")
+        "r1 `sgbm_area` t = 0.2, r2 `sgbm_area` t = 0.2, r1 lr 0.0005, batch_norm train, trunk all,"
+        " source_fraction 0.0, r2 batch_norm train")
     assert variant_name(payload, "old") == "r1 `sgbm_area` t = 0.2, r2 `sgbm_area` t = 0.2"
 
 

@@ -22,7 +22,7 @@ from ucfnet.data.synthetic import generate_synthetic_domain
 from ucfnet.errors import ConfigError, DatasetError
 from ucfnet.models.area.network import AreaUncertaintyNet
 from ucfnet.models.mono import MonoDepthNet
-from ucfnet.models.stereo.network import UCFNet
+from ucfnet.models.stereo.network import StereoNetworkError, UCFNet
 from ucfnet.training.area import train_area_net
 from ucfnet.training.mono import DepthTargets, train_mono
 from ucfnet.training.schedules import AdaptSchedule, AreaSchedule, LoopOptions, MonoSchedule, PretrainSchedule
@@ -213,6 +213,28 @@ def test_l2sp_pulls_the_adapted_weights_toward_the_start(pairs: list, tmp_path: 
         adapt(model, None, data, _adapt_schedule(4, 0, 0, l2sp=weight), OPTIONS)
         distances[weight] = sum(float(((p.detach() - s) ** 2).sum()) for p, s in zip(model.trunk_parameters(), start))
     assert 0 < distances[50.0] < distances[0.0]
+
+
+def test_a_trunk_part_adapts_alone_and_the_rest_of_the_network_stays_the_start(pairs: list, tmp_path: Path) -> None:
+    data = stereo_dataset(pairs, CROP, augment=True, seed=0, label_paths=_labels(pairs, tmp_path / "labels"))
+    model = _stereo()
+    names = {id(p): n for n, p in model.named_parameters()}
+    features = {names[id(p)] for p in model.trunk_parameters("features")}
+    volumes = {names[id(p)] for p in model.trunk_parameters("volumes")}
+    assert features and volumes and not features & volumes
+    assert features | volumes == {names[id(p)] for p in model.trunk_parameters()}
+    assert all(n.startswith("features.") for n in features)
+    with pytest.raises(StereoNetworkError, match="trunk part"):
+        next(model.trunk_parameters("heads"))
+    for part, trained, kept in (("features", "features", "volumes"), ("volumes", "volumes", "features")):
+        model = _stereo()
+        before = {name: _snapshot(model.trunk_parameters(name)) for name in ("features", "volumes")}
+        statistics = _batch_norm_statistics(model)
+        adapt(model, None, data, _adapt_schedule(2, 0, 0, trunk_part=part), OPTIONS)
+        assert _changed(before[trained], model.trunk_parameters(trained))
+        assert not _changed(before[kept], model.trunk_parameters(kept))
+        # the adapted part's batch norms still follow the batches
+        assert any(not torch.equal(b, a) for b, a in zip(statistics, _batch_norm_statistics(model)))
 
 
 def test_anchored_loss_is_the_loss_at_the_start_and_adds_the_squared_distance_after() -> None:

@@ -146,6 +146,7 @@ class AdaptSchedule:
     gamma: float = LR_DECAY
     batch_norm_frozen: bool = False
     l2sp: float = 0.0
+    trunk_part: str = "all"
 
     @classmethod
     def from_params(cls, section: RoundParams, n_items: int, *, area_net: AreaNetParams,
@@ -156,7 +157,7 @@ class AdaptSchedule:
             area_steps=_steps(section.area_epochs, n_items, section.batch_size) if has_area else 0,
             trunk_lr=section.lr, refine_lr=section.refine_lr, area_lr=section.area_lr,
             area_milestones=tuple(area_net.milestones), delta=area_net.delta, stage_weights=dict(stage_weights),
-            batch_norm_frozen=section.batch_norm == "frozen", l2sp=section.l2sp,
+            batch_norm_frozen=section.batch_norm == "frozen", l2sp=section.l2sp, trunk_part=section.trunk,
         )
 
 

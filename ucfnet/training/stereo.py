@@ -10,8 +10,9 @@ What is trained when (the paper's implementation details):
   area-level network on the target domain with the adapted stereo network frozen, its target
   being U_gt = |label − D̂| > δ on labelled pixels (there is no ground truth on the target), so
   the next round predicts and filters with all three adapted. Beyond the paper, against
-  forgetting: every batch norm's statistics frozen, and L2-SP (Li et al., ICML 2018), a penalty
-  ``l2sp · Σ ||w − w_start||²`` over the phase's parameters, w_start the round's start weights.
+  forgetting: every batch norm's statistics frozen, L2-SP (Li et al., ICML 2018), a penalty
+  ``l2sp · Σ ||w − w_start||²`` over the phase's parameters, w_start the round's start weights, and
+  a trunk phase that trains only a part of the trunk (the feature extractor, or all after it).
 
 The smooth-L1 is averaged over the pixels that carry a reference disparity: the ground truth on
 the source, the pseudo-label on the target (0 = no label, never supervised).
@@ -104,14 +105,14 @@ def anchored_loss(loss: LossFn, parameters: Iterable[nn.Parameter], weight: floa
 
 def _trunk_phase(name: str, model: nn.Module, steps: int, lr: float, weights: Mapping[str, float],
                  milestones: tuple[float, ...], gamma: float, activation: str | None = None,
-                 l2sp: float = 0.0, batch_norm_frozen: bool = False) -> Phase:
+                 l2sp: float = 0.0, batch_norm_frozen: bool = False, part: str = "all") -> Phase:
     prepare = (lambda: model.set_activation(activation)) if activation else None
     trunk_weights = {k: v for k, v in weights.items() if k != "refined"}
     if not trunk_weights:
         raise ConfigError("stage_weights: the trunk phases need a weight for stage3, stage2 or stage1")
-    loss = anchored_loss(stage_loss(trunk_weights, model.config["max_disp"]), model.trunk_parameters(), l2sp)
-    return Phase(name=name, steps=steps, lr=lr, network=model, parameters=model.trunk_parameters, loss=loss,
-                 milestones=milestones, gamma=gamma, prepare=prepare, batch_norm_frozen=batch_norm_frozen)
+    loss = anchored_loss(stage_loss(trunk_weights, model.config["max_disp"]), model.trunk_parameters(part), l2sp)
+    return Phase(name=name, steps=steps, lr=lr, network=model, parameters=lambda: model.trunk_parameters(part),
+                 loss=loss, milestones=milestones, gamma=gamma, prepare=prepare, batch_norm_frozen=batch_norm_frozen)
 
 
 def _refine_phase(model: nn.Module, steps: int, lr: float, milestones: tuple[float, ...], gamma: float,
@@ -172,10 +173,10 @@ def adapt(
     if schedule.area_steps > 0 and area is None:
         raise ConfigError("area_steps > 0 but no area-level network was given; set area_steps to 0 "
                           "or pass the area network to re-train")
-    frozen, l2sp = schedule.batch_norm_frozen, schedule.l2sp
+    frozen, l2sp, part = schedule.batch_norm_frozen, schedule.l2sp, schedule.trunk_part
     phases = [
         _trunk_phase("trunk", model, schedule.trunk_steps, schedule.trunk_lr, schedule.stage_weights, (),
-                     schedule.gamma, l2sp=l2sp, batch_norm_frozen=frozen),
+                     schedule.gamma, l2sp=l2sp, batch_norm_frozen=frozen, part=part),
         _refine_phase(model, schedule.refine_steps, schedule.refine_lr, (), schedule.gamma, None, l2sp=l2sp,
                       batch_norm_frozen=frozen),
     ]
@@ -187,5 +188,7 @@ def adapt(
     fingerprint = {"stage_weights": dict(schedule.stage_weights), "delta": schedule.delta}
     if frozen or l2sp:
         fingerprint.update(batch_norm_frozen=frozen, l2sp=l2sp)
+    if part != "all":
+        fingerprint.update(trunk_part=part)
     return train(networks, phases, dataset, options, checkpoint=checkpoint, live_dir=live_dir, meta=meta,
                  fingerprint=fingerprint, description="adapt")

@@ -25,6 +25,8 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 PAD_MULTIPLE = 32  # the coarsest scale is 1/32
 FUSED_CHANNELS = {3: 32, 4: 64, 5: 64}  # 3D channels of the fused volumes at 1/8, 1/16, 1/32
 CASCADE_CHANNELS = {2: 32, 1: 16}  # 3D channels of the cascade stages at 1/4, 1/2
+#: what of the trunk a round may adapt alone (``rounds.rK.trunk``; :meth:`UCFNet.trunk_parameters`)
+TRUNK_PARTS = ("all", "features", "volumes")
 
 
 class StereoNetworkError(UCFNetError, ValueError):
@@ -133,10 +135,16 @@ class UCFNet(nn.Module):
         if self.refinement is not None:
             yield from self.refinement.parameters()
 
-    def trunk_parameters(self) -> Iterator[nn.Parameter]:
-        """Every parameter except the refinement module's: features, volumes, cascade (α, β included)."""
+    def trunk_parameters(self, part: str = "all") -> Iterator[nn.Parameter]:
+        """Every parameter except the refinement module's: features, volumes, cascade (α, β included).
+        ``part`` (one of :data:`TRUNK_PARTS`) takes ``features``, the 2-D feature extractor alone, or
+        ``volumes``, everything after it (cost-volume fusion, aggregation, cascade stages, head)."""
+        if part not in TRUNK_PARTS:
+            raise StereoNetworkError(f"trunk part must be one of {TRUNK_PARTS}, got {part!r}")
         for name, parameter in self.named_parameters():
-            if not name.startswith("refinement."):
+            if name.startswith("refinement."):
+                continue
+            if part == "all" or name.startswith("features.") == (part == "features"):
                 yield parameter
 
     def _check_inputs(self, left: Any, right: Any) -> None:
