@@ -249,6 +249,7 @@ stages:
       - ucfnet/training/__init__.py
       - ucfnet/training/area.py
       - ucfnet/training/distributed.py
+      - ucfnet/training/ema.py
       - ucfnet/training/engine.py
       - ucfnet/training/live.py
       - ucfnet/training/schedules.py
@@ -345,6 +346,7 @@ stages:
       - ucfnet/training/__init__.py
       - ucfnet/training/area.py
       - ucfnet/training/distributed.py
+      - ucfnet/training/ema.py
       - ucfnet/training/engine.py
       - ucfnet/training/live.py
       - ucfnet/training/schedules.py
@@ -657,6 +659,7 @@ stages:
         - ucfnet/training/__init__.py
         - ucfnet/training/area.py
         - ucfnet/training/distributed.py
+        - ucfnet/training/ema.py
         - ucfnet/training/engine.py
         - ucfnet/training/live.py
         - ucfnet/training/schedules.py
@@ -687,6 +690,8 @@ stages:
         - rounds.${key}.trunk
         - rounds.${key}.source_fraction
         - rounds.${key}.l2sp
+        - rounds.${key}.ema_agreement_px
+        - rounds.${key}.ema_decay
         - pretrain.dataset
         - area_net.delta
         - pretrain.loss_weights
@@ -836,6 +841,7 @@ stages:
       - ucfnet/training/__init__.py
       - ucfnet/training/area.py
       - ucfnet/training/distributed.py
+      - ucfnet/training/ema.py
       - ucfnet/training/engine.py
       - ucfnet/training/live.py
       - ucfnet/training/mono.py

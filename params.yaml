@@ -110,6 +110,8 @@ rounds:
     source_fraction: 0.5  # of each epoch: source crops with ground truth mixed in (not the paper; both against
                           # forgetting, docs/training.md)
     l2sp: 0.0             # weight of L2-SP toward the round's start weights (not the paper)
+    ema_agreement_px: null  # DKT-Stereo's EMA teacher: labels it disagrees with by more px are dropped
+    ema_decay: 0.99       # (not the paper; null = off, docs/training.md)
     teacher:              # filter: teacher only: a folder of a teacher's maps and the tests
       maps: data/teachers/none  # its pixels pass (docs/teacher.md); null/false = off
       lrc_px: null
@@ -137,6 +139,8 @@ rounds:
     trunk: all
     source_fraction: 0.5
     l2sp: 0.0
+    ema_agreement_px: null
+    ema_decay: 0.99
     teacher:
       maps: data/teachers/none
       lrc_px: null

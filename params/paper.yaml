@@ -97,6 +97,8 @@ rounds:
     trunk: all
     source_fraction: 0.0  # of each epoch: source crops with ground truth mixed in (not the paper)
     l2sp: 0.0             # weight of L2-SP toward the round's start weights (not the paper)
+    ema_agreement_px: null  # DKT-Stereo's EMA teacher filter (not the paper): off
+    ema_decay: 0.99
     teacher:              # filter: teacher only: a folder of a teacher's maps and the tests
       maps: data/teachers/none  # its pixels pass (docs/teacher.md); null/false = off
       lrc_px: null
@@ -121,6 +123,8 @@ rounds:
     trunk: all
     source_fraction: 0.0
     l2sp: 0.0
+    ema_agreement_px: null
+    ema_decay: 0.99
     teacher:
       maps: data/teachers/none
       lrc_px: null

@@ -106,6 +106,8 @@ def test_params_hash_is_stable_and_sensitive(default_params: dict) -> None:
         ("rounds.r2.l2sp", -1.0, "rounds.r2.l2sp"),
         ("rounds.r1.batch_norm", "eval", "rounds.r1.batch_norm"),
         ("rounds.r2.trunk", "heads", "rounds.r2.trunk"),
+        ("rounds.r1.ema_agreement_px", 0.0, "rounds.r1.ema_agreement_px"),
+        ("rounds.r2.ema_decay", 1.0, "rounds.r2.ema_decay"),
     ],
 )
 def test_proxy_and_schedule_keys_are_checked(default_params: dict, key: str, value: object, message: str) -> None:

@@ -253,6 +253,8 @@ class RoundParams(Section):
     trunk: TrunkPart = "all"  # the part of the trunk its trunk phase trains; the rest stays the start model's
     source_fraction: Annotated[float, Field(ge=0, le=MAX_SOURCE_FRACTION)] = 0.0  # of an epoch: source crops, GT
     l2sp: Annotated[float, Field(ge=0)] = 0.0  # weight of sum ||w - w_start||^2 over the phase's parameters
+    ema_agreement_px: PositiveFloat | None = None  # DKT's EMA teacher: drop labels it disagrees with by more
+    ema_decay: Annotated[float, Field(gt=0, lt=1)] = 0.99  # the EMA teacher's decay per step
     teacher: TeacherParams = Field(default_factory=TeacherParams)  # read with filter: teacher
 
     @model_validator(mode="after")

@@ -19,11 +19,12 @@ from ucfnet.config import AreaNetParams, MonoParams, PretrainParams, RoundParams
 from ucfnet.data.formats import read_disparity, write_kitti_disparity
 from ucfnet.data.specs import resolve_dataset
 from ucfnet.data.synthetic import generate_synthetic_domain
-from ucfnet.errors import ConfigError, DatasetError
+from ucfnet.errors import CheckpointError, ConfigError, DatasetError
 from ucfnet.models.area.network import AreaUncertaintyNet
 from ucfnet.models.mono import MonoDepthNet
 from ucfnet.models.stereo.network import StereoNetworkError, UCFNet
 from ucfnet.training.area import train_area_net
+from ucfnet.training.ema import EmaTeacher
 from ucfnet.training.mono import DepthTargets, train_mono
 from ucfnet.training.schedules import AdaptSchedule, AreaSchedule, LoopOptions, MonoSchedule, PretrainSchedule
 from ucfnet.training.stereo import adapt, anchored_loss, pretrain, stereo_dataset
@@ -85,6 +86,25 @@ def _same_state(a: nn.Module, b: nn.Module) -> bool:
     return all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
 
 
+class SimulatedCrashError(Exception):
+    pass
+
+
+def _interrupting(pairs: list, crash_at: int, **options: Any) -> Any:
+    """``stereo_dataset(pairs, CROP, …)`` whose ``crash_at``-th item fetched raises SimulatedCrashError."""
+
+    class Interrupting(type(stereo_dataset(pairs, CROP, augment=True, seed=0))):
+        fetched = 0
+
+        def __getitem__(self, index: int):
+            Interrupting.fetched += 1
+            if Interrupting.fetched == crash_at:
+                raise SimulatedCrashError
+            return super().__getitem__(index)
+
+    return Interrupting(pairs, CROP, augment=True, seed=0, **options)
+
+
 def test_pretrain_switches_activation_and_freezes_the_trunk_for_refinement(pairs: list, tmp_path: Path) -> None:
     data = stereo_dataset(pairs, CROP, augment=True, seed=0)
     model = _stereo()
@@ -119,21 +139,9 @@ def test_pretrain_resumes_to_the_same_weights(pairs: list, tmp_path: Path, caplo
     reference = _stereo()
     pretrain(reference, stereo_dataset(pairs, CROP, augment=True, seed=0), schedule, OPTIONS)
 
-    class SimulatedCrashError(Exception):
-        pass
-
-    class Interrupting(type(stereo_dataset(pairs, CROP, augment=True, seed=0))):
-        fetched = 0
-
-        def __getitem__(self, index: int):
-            Interrupting.fetched += 1
-            if Interrupting.fetched == 3:  # inside the ReLU phase, after the step-2 checkpoint
-                raise SimulatedCrashError
-            return super().__getitem__(index)
-
     ckpt = tmp_path / "resume.pt"
-    with pytest.raises(SimulatedCrashError):
-        pretrain(_stereo(), Interrupting(pairs, CROP, True, 0), schedule, OPTIONS, checkpoint=ckpt)
+    with pytest.raises(SimulatedCrashError):  # inside the ReLU phase, after the step-2 checkpoint
+        pretrain(_stereo(), _interrupting(pairs, 3), schedule, OPTIONS, checkpoint=ckpt)
     fresh = _stereo()  # built with Mish by default; the checkpoint (ReLU phase) switches it back
     with caplog.at_level("INFO", logger="ucfnet.training.engine"):
         result = pretrain(fresh, stereo_dataset(pairs, CROP, augment=True, seed=0), schedule, OPTIONS, checkpoint=ckpt)
@@ -235,6 +243,66 @@ def test_a_trunk_part_adapts_alone_and_the_rest_of_the_network_stays_the_start(p
         assert not _changed(before[kept], model.trunk_parameters(kept))
         # the adapted part's batch norms still follow the batches
         assert any(not torch.equal(b, a) for b, a in zip(statistics, _batch_norm_statistics(model)))
+
+
+class _Constant(nn.Module):
+    """A stand-in stereo network: one learnable disparity everywhere."""
+
+    def __init__(self, value: float) -> None:
+        super().__init__()
+        self.value = nn.Parameter(torch.tensor(value))
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {"disparity": self.value.expand(left.shape[0], *left.shape[2:]).clone()}
+
+
+def test_the_ema_teacher_averages_the_student_and_drops_the_pseudo_labels_it_disagrees_with() -> None:
+    student = _Constant(10.0)
+    teacher = EmaTeacher(student, decay=0.5, agreement_px=1.0)
+    with torch.no_grad():
+        student.value.fill_(20.0)
+    teacher.update()
+    assert teacher.network.value.item() == 15.0 and student.value.item() == 20.0
+    label = torch.tensor([[[15.5, 17.0, 0.0, 14.0]]])  # agrees, disagrees, no label, agrees at exactly 1 px
+    batch = {"left": torch.zeros(2, 3, 1, 4), "right": torch.zeros(2, 3, 1, 4),
+             "disparity": torch.cat([label, label]), "pseudo_label": torch.tensor([True, False])}
+    target, kept = teacher.agreeing(batch)
+    assert target[0].tolist() == [[15.5, 0.0, 0.0, 14.0]]
+    assert torch.equal(target[1], label[0])  # a source crop keeps its ground truth
+    assert kept.item() == pytest.approx(2 / 3)
+
+    seen = {}
+
+    def loss(net: nn.Module, batch: dict[str, Any]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        seen["target"] = batch["disparity"]
+        return torch.zeros(()), {}
+
+    _, parts = teacher.filtered(loss)(student, batch)
+    assert torch.equal(seen["target"], target) and parts["ema_kept"].item() == pytest.approx(2 / 3)
+    restored = EmaTeacher(_Constant(0.0), decay=0.5, agreement_px=1.0)
+    restored.load_state_dict(teacher.state_dict())
+    assert restored.network.value.item() == 15.0
+    with pytest.raises(CheckpointError, match="no EMA teacher"):
+        restored.load_state_dict(None)
+
+
+def test_adapt_with_the_ema_teacher_filters_and_resumes_to_the_same_weights(pairs: list, tmp_path: Path) -> None:
+    labels = _labels(pairs, tmp_path / "labels")
+    schedule = _adapt_schedule(3, 2, 0, ema_agreement_px=4.0, ema_decay=0.5)
+    reference = _stereo()
+    adapt(reference, None, stereo_dataset(pairs, CROP, augment=True, seed=0, label_paths=labels), schedule, OPTIONS,
+          live_dir=tmp_path / "live")
+    kept = np.loadtxt(tmp_path / "live" / "plots" / "metrics" / "ema_kept.tsv", skiprows=1, usecols=-1)
+    assert len(kept) == 5 and kept.min() < 1 and kept.max() > 0
+
+    ckpt = tmp_path / "resume.pt"
+    with pytest.raises(SimulatedCrashError):  # the refinement's first step, after the trunk phase's checkpoint
+        adapt(_stereo(), None, _interrupting(pairs, 4, label_paths=labels), schedule, OPTIONS, checkpoint=ckpt)
+    resumed = _stereo()
+    result = adapt(resumed, None, stereo_dataset(pairs, CROP, augment=True, seed=0, label_paths=labels), schedule,
+                   OPTIONS, checkpoint=ckpt)
+    assert result.resumed_from == 3 and result.global_step == 5
+    assert _same_state(resumed, reference)  # the refinement filtered by the EMA restored from step 3
 
 
 def test_anchored_loss_is_the_loss_at_the_start_and_adds_the_squared_distance_after() -> None:

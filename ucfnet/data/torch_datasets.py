@@ -107,7 +107,7 @@ class StereoTrainDataset(Dataset):
             return _check_disparity(read_kitti_disparity(path), path, image)
         return _check_disparity(read_disparity(pair.disparity), pair.disparity, image)
 
-    def __getitem__(self, index: int) -> dict[str, torch.Tensor | str]:
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor | str | bool]:
         pair = self.pairs[int(self._items[index])]
         rng = np.random.default_rng([self.seed, self.epoch, index])
         left, right = _load_pair(pair)
@@ -121,7 +121,7 @@ class StereoTrainDataset(Dataset):
         elif self.augment:
             left, right = augment_pair(rng, left, right, self.augmentation)
         return {"left": to_chw(left), "right": to_chw(right), "disparity": torch.from_numpy(disparity),
-                "pair_id": pair.pair_id}
+                "pair_id": pair.pair_id, "pseudo_label": self.label_paths is not None}
 
 
 class StereoEvalDataset(Dataset):

@@ -247,7 +247,8 @@ def _variant_params(payload: Mapping[str, Any], variant: str | None) -> Mapping[
 
 
 #: the round settings a variant is named by where they differ from the default's
-_SCHEDULE_KEYS = ("epochs", "lr", "crop", "sampling", "batch_norm", "augment", "trunk", "source_fraction", "l2sp")
+_SCHEDULE_KEYS = ("epochs", "lr", "crop", "sampling", "batch_norm", "augment", "trunk", "source_fraction", "l2sp",
+                  "ema_agreement_px")
 
 
 def _schedule_differences(params: Mapping[str, Any], default: Mapping[str, Any], rounds: list[str]) -> list[str]:

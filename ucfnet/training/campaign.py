@@ -42,6 +42,7 @@ from ucfnet.data.campaign_stream import CampaignStream, step_batches
 from ucfnet.errors import ConfigError
 from ucfnet.io.atomic import atomic_path
 from ucfnet.io.checkpoints import load_checkpoint, save_checkpoint
+from ucfnet.training.ema import Ema
 from ucfnet.training.stereo import stage_loss
 
 log = logging.getLogger("ucfnet.training.campaign")
@@ -125,25 +126,6 @@ def machine() -> str:
     except OSError:
         pass
     return f"{socket.gethostname()} | {cpu} | {torch.get_num_threads()} threads"
-
-
-class Ema:
-    """An exponential moving average of a network's floating-point state (buffers copied)."""
-
-    def __init__(self, model: nn.Module, decay: float) -> None:
-        self.decay = decay
-        self.state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-
-    @torch.no_grad()
-    def update(self, model: nn.Module) -> None:
-        """Move the average toward ``model``'s current state (integer buffers are copied)."""
-        current = model.state_dict()
-        floats = [key for key, value in current.items() if value.dtype.is_floating_point]
-        torch._foreach_lerp_([self.state[key] for key in floats], [current[key].detach() for key in floats],
-                             1.0 - self.decay)
-        for key, value in current.items():
-            if not value.dtype.is_floating_point:
-                self.state[key].copy_(value)
 
 
 @dataclass

@@ -25,7 +25,7 @@ import logging
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 from torch import nn
@@ -64,7 +64,7 @@ class Phase:
     parameters are all frozen are put in eval mode, so their statistics stay fixed too; with
     ``batch_norm_frozen`` every batch norm is, its affine parameters still trained).
     ``prepare`` runs at the phase start and again when a run resumes inside the phase (for
-    example the ReLU → Mish switch).
+    example the ReLU → Mish switch); ``after_step`` after every optimiser step (an EMA's update).
     """
 
     name: str
@@ -77,6 +77,15 @@ class Phase:
     gamma: float = 0.5
     prepare: Callable[[], None] | None = None
     batch_norm_frozen: bool = False
+    after_step: Callable[[], None] | None = None
+
+
+class Stateful(Protocol):
+    """State a run carries beside its networks (an EMA teacher): saved in and restored from its checkpoint."""
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state: dict[str, Any] | None) -> None: ...
 
 
 @dataclass
@@ -185,9 +194,9 @@ class _Checkpointer:
     """Writes (rank 0) and reads the resume checkpoint of a run."""
 
     def __init__(self, path: Path | None, networks: Mapping[str, nn.Module], fingerprint: str,
-                 meta: Mapping[str, Any], ctx: DistributedContext) -> None:
+                 meta: Mapping[str, Any], ctx: DistributedContext, extra_state: Mapping[str, Stateful]) -> None:
         self.path, self.networks, self.fingerprint = path, networks, fingerprint
-        self.meta, self.ctx = meta, ctx
+        self.meta, self.ctx, self.extra_state = meta, ctx, extra_state
 
     def load(self) -> dict[str, Any] | None:
         """Restore the networks from the checkpoint and return its training state (None: fresh run)."""
@@ -204,6 +213,8 @@ class _Checkpointer:
             )
         for role, net in self.networks.items():
             self._restore(role, net, payload.get(role))
+        for name, holder in self.extra_state.items():
+            holder.load_state_dict((training.get("extra_state") or {}).get(name))
         seeding.restore_rng_state(training["rng"])
         return training
 
@@ -227,6 +238,9 @@ class _Checkpointer:
             return
         nets = {role: self.networks.get(role) for role in ROLES}
         meta = {**self.meta, "step": training["global_step"], "epoch": training["epoch"]}
+        extra = {name: holder.state_dict() for name, holder in self.extra_state.items()}
+        if extra:
+            training = {**training, "extra_state": extra}
         save_checkpoint(self.path, **nets, meta=meta, training=training)
 
 
@@ -241,6 +255,7 @@ def train(
     meta: Mapping[str, Any] | None = None,
     fingerprint: Mapping[str, Any] | None = None,
     description: str = "train",
+    extra_state: Mapping[str, Stateful] | None = None,
 ) -> TrainResult:
     """Run ``phases`` in order over ``dataset``; resume from ``checkpoint`` when it exists.
 
@@ -248,7 +263,8 @@ def train(
     moved to the device, trained in place and returned in eval mode. ``checkpoint`` is the resume file (rewritten every
     ``options.checkpoint_every`` steps and at every phase end, by rank 0 only); ``live_dir`` the
     DVCLive directory for the per-step ``loss`` / ``lr`` curves; ``fingerprint`` extra settings
-    that a resumed run must share (loss weights, δ, …).
+    that a resumed run must share (loss weights, δ, …); ``extra_state`` what else the checkpoint carries
+    and a resume restores, by name (an EMA teacher).
     """
     unknown = set(networks) - set(ROLES)
     if unknown:
@@ -265,7 +281,7 @@ def train(
     total = sum(p.steps for p in phases)
     ckpt = _Checkpointer(Path(checkpoint) if checkpoint else None, networks,
                          _fingerprint(phases, options, global_batch, n_items, fingerprint),
-                         {"stage": description, **(meta or {})}, ctx)
+                         {"stage": description, **(meta or {})}, ctx, extra_state or {})
     state = ckpt.load()
     start = int(state["global_step"]) if state else 0
     result = TrainResult(global_step=start, resumed_from=start, checkpoint=ckpt.path)
@@ -381,6 +397,8 @@ class _Run:
         self.scaler.scale(loss).backward()
         self.scaler.step(optimizer)
         self.scaler.update()
+        if phase.after_step is not None:
+            phase.after_step()
         values = torch.stack([loss.detach().float(), *(v.detach().float() for v in parts.values())])
         values = distributed.mean_across(values, self.ctx).tolist()
         return dict(zip(["loss", *parts], values))

@@ -147,6 +147,8 @@ class AdaptSchedule:
     batch_norm_frozen: bool = False
     l2sp: float = 0.0
     trunk_part: str = "all"
+    ema_agreement_px: float | None = None
+    ema_decay: float = 0.99
 
     @classmethod
     def from_params(cls, section: RoundParams, n_items: int, *, area_net: AreaNetParams,
@@ -158,6 +160,7 @@ class AdaptSchedule:
             trunk_lr=section.lr, refine_lr=section.refine_lr, area_lr=section.area_lr,
             area_milestones=tuple(area_net.milestones), delta=area_net.delta, stage_weights=dict(stage_weights),
             batch_norm_frozen=section.batch_norm == "frozen", l2sp=section.l2sp, trunk_part=section.trunk,
+            ema_agreement_px=section.ema_agreement_px, ema_decay=section.ema_decay,
         )
 
 

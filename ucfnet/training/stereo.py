@@ -12,7 +12,9 @@ What is trained when (the paper's implementation details):
   the next round predicts and filters with all three adapted. Beyond the paper, against
   forgetting: every batch norm's statistics frozen, L2-SP (Li et al., ICML 2018), a penalty
   ``l2sp · Σ ||w − w_start||²`` over the phase's parameters, w_start the round's start weights, and
-  a trunk phase that trains only a part of the trunk (the feature extractor, or all after it).
+  a trunk phase that trains only a part of the trunk (the feature extractor, or all after it). Beyond
+  the paper too, DKT-Stereo's EMA teacher: the pseudo-labels its average of the student disagrees with
+  are dropped step by step (:mod:`ucfnet.training.ema`).
 
 The smooth-L1 is averaged over the pixels that carry a reference disparity: the ground truth on
 the source, the pseudo-label on the target (0 = no label, never supervised).
@@ -37,6 +39,7 @@ from ucfnet.data.torch_datasets import StereoTrainDataset
 from ucfnet.errors import ConfigError, DatasetError
 from ucfnet.losses.stereo import stereo_loss
 from ucfnet.training.area import area_phase
+from ucfnet.training.ema import EmaTeacher
 from ucfnet.training.engine import LossFn, Phase, TrainResult, train
 from ucfnet.training.schedules import AdaptSchedule, LoopOptions, PretrainSchedule
 
@@ -105,18 +108,21 @@ def anchored_loss(loss: LossFn, parameters: Iterable[nn.Parameter], weight: floa
 
 def _trunk_phase(name: str, model: nn.Module, steps: int, lr: float, weights: Mapping[str, float],
                  milestones: tuple[float, ...], gamma: float, activation: str | None = None,
-                 l2sp: float = 0.0, batch_norm_frozen: bool = False, part: str = "all") -> Phase:
+                 l2sp: float = 0.0, batch_norm_frozen: bool = False, part: str = "all",
+                 teacher: EmaTeacher | None = None) -> Phase:
     prepare = (lambda: model.set_activation(activation)) if activation else None
     trunk_weights = {k: v for k, v in weights.items() if k != "refined"}
     if not trunk_weights:
         raise ConfigError("stage_weights: the trunk phases need a weight for stage3, stage2 or stage1")
     loss = anchored_loss(stage_loss(trunk_weights, model.config["max_disp"]), model.trunk_parameters(part), l2sp)
     return Phase(name=name, steps=steps, lr=lr, network=model, parameters=lambda: model.trunk_parameters(part),
-                 loss=loss, milestones=milestones, gamma=gamma, prepare=prepare, batch_norm_frozen=batch_norm_frozen)
+                 loss=teacher.filtered(loss) if teacher else loss, milestones=milestones, gamma=gamma,
+                 prepare=prepare, batch_norm_frozen=batch_norm_frozen, after_step=teacher.update if teacher else None)
 
 
 def _refine_phase(model: nn.Module, steps: int, lr: float, milestones: tuple[float, ...], gamma: float,
-                  activation: str | None, l2sp: float = 0.0, batch_norm_frozen: bool = False) -> Phase:
+                  activation: str | None, l2sp: float = 0.0, batch_norm_frozen: bool = False,
+                  teacher: EmaTeacher | None = None) -> Phase:
     if steps > 0 and not model.config.get("refinement", True):
         raise ConfigError("refine_steps > 0 but the stereo network was built with refinement=False; "
                           "set refine_steps to 0 or build it with the refinement module")
@@ -124,8 +130,8 @@ def _refine_phase(model: nn.Module, steps: int, lr: float, milestones: tuple[flo
     loss = anchored_loss(stage_loss(REFINED_WEIGHTS, model.config["max_disp"]), model.refinement_parameters(),
                          l2sp)
     return Phase(name="refine", steps=steps, lr=lr, network=model, parameters=model.refinement_parameters,
-                 loss=loss, milestones=milestones, gamma=gamma, prepare=prepare,
-                 batch_norm_frozen=batch_norm_frozen)
+                 loss=teacher.filtered(loss) if teacher else loss, milestones=milestones, gamma=gamma,
+                 prepare=prepare, batch_norm_frozen=batch_norm_frozen, after_step=teacher.update if teacher else None)
 
 
 def pretrain(
@@ -174,11 +180,13 @@ def adapt(
         raise ConfigError("area_steps > 0 but no area-level network was given; set area_steps to 0 "
                           "or pass the area network to re-train")
     frozen, l2sp, part = schedule.batch_norm_frozen, schedule.l2sp, schedule.trunk_part
+    agreement = schedule.ema_agreement_px
+    teacher = EmaTeacher(model, schedule.ema_decay, agreement) if agreement is not None else None
     phases = [
         _trunk_phase("trunk", model, schedule.trunk_steps, schedule.trunk_lr, schedule.stage_weights, (),
-                     schedule.gamma, l2sp=l2sp, batch_norm_frozen=frozen, part=part),
+                     schedule.gamma, l2sp=l2sp, batch_norm_frozen=frozen, part=part, teacher=teacher),
         _refine_phase(model, schedule.refine_steps, schedule.refine_lr, (), schedule.gamma, None, l2sp=l2sp,
-                      batch_norm_frozen=frozen),
+                      batch_norm_frozen=frozen, teacher=teacher),
     ]
     networks: dict[str, nn.Module] = {"stereo": model}
     if area is not None:
@@ -190,5 +198,8 @@ def adapt(
         fingerprint.update(batch_norm_frozen=frozen, l2sp=l2sp)
     if part != "all":
         fingerprint.update(trunk_part=part)
+    if teacher is not None:
+        fingerprint.update(ema_agreement_px=agreement, ema_decay=schedule.ema_decay)
     return train(networks, phases, dataset, options, checkpoint=checkpoint, live_dir=live_dir, meta=meta,
-                 fingerprint=fingerprint, description="adapt")
+                 fingerprint=fingerprint, description="adapt",
+                 extra_state={"ema_teacher": teacher} if teacher is not None else None)
