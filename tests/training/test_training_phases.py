@@ -259,6 +259,9 @@ class _Constant(nn.Module):
 def test_the_ema_teacher_averages_the_student_and_drops_the_pseudo_labels_it_disagrees_with() -> None:
     student = _Constant(10.0)
     teacher = EmaTeacher(student, decay=0.5, agreement_px=1.0)
+    # the engine moves the student (to its device); the average follows its network's new tensors
+    student.double()
+    teacher.network.double()
     with torch.no_grad():
         student.value.fill_(20.0)
     teacher.update()

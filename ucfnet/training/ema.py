@@ -27,24 +27,35 @@ from ucfnet.training.engine import LossFn
 class Ema:
     """An exponential moving average of a network's floating-point state (buffers copied).
 
-    With ``share`` the average is kept in ``model``'s own tensors (the EMA teacher is that network);
-    otherwise in copies of them.
+    With ``share`` the average is kept in ``model``'s own tensors, wherever the network has moved (the
+    EMA teacher is that network); otherwise in copies of them.
     """
 
     def __init__(self, model: nn.Module, decay: float, *, share: bool = False) -> None:
         self.decay = decay
-        self.state = model.state_dict() if share else {k: v.detach().clone() for k, v in model.state_dict().items()}
+        self._shared = model if share else None
+        self._state = None if share else {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+    @property
+    def state(self) -> dict[str, torch.Tensor]:
+        return self._shared.state_dict() if self._shared is not None else self._state
+
+    @state.setter
+    def state(self, value: dict[str, torch.Tensor]) -> None:
+        if self._shared is not None:
+            raise ValueError("a shared EMA lives in its network's tensors; load them into the network instead")
+        self._state = value
 
     @torch.no_grad()
     def update(self, model: nn.Module) -> None:
         """Move the average toward ``model``'s current state (integer buffers are copied)."""
-        current = model.state_dict()
+        current, state = model.state_dict(), self.state
         floats = [key for key, value in current.items() if value.dtype.is_floating_point]
-        torch._foreach_lerp_([self.state[key] for key in floats], [current[key].detach() for key in floats],
+        torch._foreach_lerp_([state[key] for key in floats], [current[key].detach() for key in floats],
                              1.0 - self.decay)
         for key, value in current.items():
             if not value.dtype.is_floating_point:
-                self.state[key].copy_(value)
+                state[key].copy_(value)
 
 
 class EmaTeacher:
@@ -74,8 +85,8 @@ class EmaTeacher:
     def agreeing(self, batch: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
         """The batch's reference disparities with each pseudo-label the EMA disagrees with set to 0 (no
         label), and the fraction of the batch's pseudo-labelled pixels kept."""
-        self.network.eval()
         target = batch["disparity"]
+        self.network.to(target.device).eval()  # the engine moves the student to the device, not its average
         prediction = self.network(batch["left"], batch["right"])["disparity"].to(target.dtype)
         pseudo = batch["pseudo_label"].view(-1, *([1] * (target.dim() - 1))).to(torch.bool)
         labelled = (target > 0) & pseudo
