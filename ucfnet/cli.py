@@ -1,5 +1,5 @@
-"""The ``ucfnet`` console script: ``infer``, ``evaluate``, ``seeds``, ``results``, ``import-cfnet``, ``export``
-and ``campaign``."""
+"""The ``ucfnet`` console script: ``infer``, ``evaluate``, ``seeds``, ``results``, ``import-cfnet``, ``export``,
+``teach``, ``student`` and ``campaign``."""
 
 from __future__ import annotations
 
@@ -277,6 +277,16 @@ def _teach(args: argparse.Namespace) -> None:
           f" read it as teacher.maps: {args.out}")
 
 
+def _student(args: argparse.Namespace) -> None:
+    from ucfnet.training.student import write_student_start
+
+    _output_file(args.out, "student")
+    start = write_student_start(args.checkpoint, args.out, args.cascade_planes)
+    print(f"{start.path}: {args.checkpoint}'s network ({start.steps} pre-training steps) at cascade planes"
+          f" {start.planes} (was {start.source_planes}); rounds start from it with pretrain.init_checkpoint:"
+          f" {start.path} and model.cascade_planes: {start.planes}")
+
+
 def _check_pair_size(left: Path, right: Path, height: int, width: int) -> None:
     """Refuse a --check pair that is not of the graph's fixed size, before exporting."""
     from ucfnet.data.formats import image_size
@@ -433,6 +443,13 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"refuse a graph above this many pixels (default: {DEFAULT_MAX_PIXELS})")
     export.set_defaults(run=_export)
     _teach_parser(sub)
+    student = sub.add_parser("student", help="a faster student's start: a checkpoint's network at fewer cascade"
+                                             " hypothesis planes (same weights)")
+    student.add_argument("--checkpoint", required=True, type=Path, help="the ucfnet checkpoint to re-plan (.pt)")
+    student.add_argument("--cascade-planes", required=True, nargs=2, type=_positive_int, metavar=("QUARTER", "HALF"),
+                         help="hypothesis planes of the 1/4 and 1/2 stages, multiples of 4 (the paper's: 16 12)")
+    student.add_argument("out", type=Path, help="the student checkpoint to write (.pt)")
+    student.set_defaults(run=_student)
     campaign = sub.add_parser("campaign", help="resume the pre-training campaign from weights/campaign/ for one piece")
     campaign.add_argument("--dir", type=Path, default=Path("weights/campaign"), help="the campaign's folder")
     campaign.add_argument("--hours", type=float, default=2.4, help="the piece's length (default: 2.4)")
