@@ -67,13 +67,13 @@ def test_rounds_start_from_the_student_at_its_planes(source: Path, tmp_path: Pat
 
 def test_the_cli_writes_the_student_and_refuses_in_one_line(source: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "student.pt"
-    assert cli_main(["student", "--checkpoint", str(source), "--cascade-planes", "8", "4", str(out)]) == 0
+    assert cli_main(["student", "--checkpoint", str(source), "--cascade-planes", "8", "4", "--out", str(out)]) == 0
     assert "at cascade planes [8, 4] (was [16, 12])" in capsys.readouterr().out
     assert load_checkpoint(out).stereo.config["cascade_planes"] == [8, 4]
     before = file_checksum(source)
     for argv, says in (
-        (["--cascade-planes", "4", "6", str(tmp_path / "odd.pt")], "multiple of 4"),
-        (["--cascade-planes", "4", "4", str(source)], "the same file as --checkpoint"),
+        (["--cascade-planes", "4", "6", "--out", str(tmp_path / "odd.pt")], "multiple of 4"),
+        (["--cascade-planes", "4", "4", "--out", str(source)], "the same file as --checkpoint"),
     ):
         assert cli_main(["student", "--checkpoint", str(source), *argv]) == 2
         err = capsys.readouterr().err.strip()
