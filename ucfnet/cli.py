@@ -281,10 +281,12 @@ def _student(args: argparse.Namespace) -> None:
     from ucfnet.training.student import write_student_start
 
     _output_file(args.out, "--out")
-    start = write_student_start(args.checkpoint, args.out, args.cascade_planes)
+    start = write_student_start(args.checkpoint, args.out, args.cascade_planes,
+                                refinement=False if args.no_refinement else None)
+    without = "" if start.refinement else ", without its refinement"
     print(f"{start.path}: {args.checkpoint}'s network ({start.steps} pre-training steps) at cascade planes"
-          f" {start.planes} (was {start.source_planes}); rounds start from it with pretrain.init_checkpoint:"
-          f" {start.path} and model.cascade_planes: {start.planes}")
+          f" {start.planes} (was {start.source_planes}){without}; rounds start from it with pretrain.init_checkpoint:"
+          f" {start.path}, model.cascade_planes: {start.planes}" + (", model.refinement: false" if without else ""))
 
 
 def _check_pair_size(left: Path, right: Path, height: int, width: int) -> None:
@@ -448,6 +450,8 @@ def build_parser() -> argparse.ArgumentParser:
     student.add_argument("--checkpoint", required=True, type=Path, help="the ucfnet checkpoint to re-plan (.pt)")
     student.add_argument("--cascade-planes", required=True, nargs=2, type=_positive_int, metavar=("QUARTER", "HALF"),
                          help="hypothesis planes of the 1/4 and 1/2 stages, multiples of 4 (the paper's: 16 12)")
+    student.add_argument("--no-refinement", action="store_true",
+                         help="leave the refinement module out: the cascade's last stage is the disparity")
     student.add_argument("--out", required=True, type=Path, help="the student checkpoint to write (.pt)")
     student.set_defaults(run=_student)
     campaign = sub.add_parser("campaign", help="resume the pre-training campaign from weights/campaign/ for one piece")

@@ -11,6 +11,7 @@ import yaml
 from stages.pretrain import initial_model
 from ucfnet.cli import main as cli_main
 from ucfnet.config import parse_params
+from ucfnet.errors import CheckpointError
 from ucfnet.io.checkpoints import load_checkpoint, save_checkpoint
 from ucfnet.io.checksums import file_checksum
 from ucfnet.models.area.network import AreaUncertaintyNet
@@ -79,3 +80,18 @@ def test_the_cli_writes_the_student_and_refuses_in_one_line(source: Path, tmp_pa
         err = capsys.readouterr().err.strip()
         assert says in err and len(err.splitlines()) == 1
     assert not (tmp_path / "odd.pt").exists() and file_checksum(source) == before
+
+
+def test_the_student_without_its_refinement_is_the_cascade_of_the_same_weights(source: Path, tmp_path: Path) -> None:
+    start = write_student_start(source, tmp_path / "bare.pt", (4, 4), refinement=False)
+    assert not start.refinement
+    teacher, bare = load_checkpoint(source).stereo, load_checkpoint(start.path).stereo
+    assert bare.refinement is None and bare.config["refinement"] is False
+    dropped = set(teacher.state_dict()) - set(bare.state_dict())
+    assert dropped == {name for name in teacher.state_dict() if name.startswith("refinement.")}
+    left, right = _pair()
+    with torch.inference_mode():
+        cascade = replanned(teacher, (4, 4))(left, right)["disparity_unrefined"]
+        torch.testing.assert_close(bare(left, right)["disparity"], cascade)
+    with pytest.raises(CheckpointError, match="no refinement module to keep"):
+        replanned(bare, (4, 4), refinement=True)
