@@ -12,7 +12,7 @@ Without the refinement (``refinement=False``), the student's disparity is its ca
 and the module's weights are left out; the rounds' refinement phase then has nothing to train.
 
 The area net is not carried over: it was trained on the σ of the source's planes, and the round's
-``area-net train`` trains the student's own. Rounds start from the written file through
+``area_net`` stage trains the student's own. Rounds start from the written file through
 ``pretrain.init_checkpoint``, with ``model.cascade_planes`` set to the planes given here.
 """
 
