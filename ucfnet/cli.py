@@ -283,10 +283,10 @@ def _student(args: argparse.Namespace) -> None:
     _output_file(args.out, "--out")
     start = write_student_start(args.checkpoint, args.out, args.cascade_planes,
                                 refinement=False if args.no_refinement else None)
-    without = "" if start.refinement else ", without its refinement"
+    without, refinement = ("", "") if start.refinement else (", without its refinement", ", model.refinement: false")
     print(f"{start.path}: {args.checkpoint}'s network ({start.steps} pre-training steps) at cascade planes"
           f" {start.planes} (was {start.source_planes}){without}; rounds start from it with pretrain.init_checkpoint:"
-          f" {start.path}, model.cascade_planes: {start.planes}" + (", model.refinement: false" if without else ""))
+          f" {start.path}, model.cascade_planes: {start.planes}{refinement}")
 
 
 def _check_pair_size(left: Path, right: Path, height: int, width: int) -> None:
