@@ -142,3 +142,25 @@ def test_sigterm_ends_a_piece_with_a_checkpoint_of_its_last_step(start: Path) ->
     last = read_log(folder)[-1]
     assert last["step"] > 0 and f"step {last['step']}, piece 1" in out
     assert torch.load(folder / "state.pt", weights_only=True)["training"]["step"] == last["step"]
+
+
+def test_sigterm_during_the_last_evaluation_still_writes_its_log_line(start: Path) -> None:
+    calls: list[int] = []
+
+    def evaluator(_model: torch.nn.Module) -> dict[str, dict[str, float]]:
+        calls.append(1)
+        if len(calls) == 2:  # the piece's closing checkpoint, its state.pt already written
+            os.kill(os.getpid(), signal.SIGTERM)
+        return {"pair": {"epe": 1.0}}
+
+    def interrupted(_signum: int, _frame: object) -> None:
+        raise RuntimeError("SIGTERM reached the previous handler")
+
+    previous = signal.signal(signal.SIGTERM, interrupted)
+    try:
+        state = run_piece(start / "c", start, budget_s=1e9, config=_config(), max_steps=2,
+                          evaluator=evaluator, progress=False)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert len(calls) == 2 and [line["step"] for line in read_log(start / "c")] == [0, 2]
+    assert torch.load(start / "c" / "state.pt", weights_only=True)["training"]["step"] == state.step == 2

@@ -297,9 +297,9 @@ def run_piece(folder: Path, root: Path, *, budget_s: float, checkpoint_s: float 
         losses.clear()
         parts.clear()
 
-    if state.step == 0 and not read_log(folder):
-        checkpoint()  # the starting network's zero-shot metrics: the learning curve's first point
-    with _sigterm_stops() as stop:
+    with _sigterm_stops() as stop:  # held through the last checkpoint: its log line follows its state
+        if state.step == 0 and not read_log(folder):
+            checkpoint()  # the starting network's zero-shot metrics: the learning curve's first point
         bar = _progress(config.total_steps, state.step, progress)
         last = config.total_steps if max_steps is None else min(config.total_steps, first_step + max_steps)
         batches = step_batches(stream, first_step, last, config.batch_size, workers)
@@ -327,14 +327,15 @@ def run_piece(folder: Path, root: Path, *, budget_s: float, checkpoint_s: float 
                 last_checkpoint = time.monotonic()
         if bar is not None:
             bar.close()
-    checkpoint()
+        checkpoint()
     return state
 
 
 @contextlib.contextmanager
 def _sigterm_stops() -> Iterator[threading.Event]:
     """An event that SIGTERM sets while the block runs (in the main thread; the previous handler is
-    put back after): the piece then checkpoints and ends, losing no step since the last checkpoint."""
+    put back after): the piece then checkpoints and ends, losing no step since the last checkpoint.
+    One that arrives during a checkpoint's evaluation waits for its log line."""
     stop = threading.Event()
     if threading.current_thread() is not threading.main_thread():
         yield stop
