@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import random
+import sys
 from typing import Any
 
 import numpy as np
@@ -37,9 +38,21 @@ def seed_everything(seed: int, deterministic: bool = True) -> None:
     if deterministic:
         # cuBLAS needs a fixed workspace to be deterministic; it must be set before CUDA starts.
         os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-        torch.use_deterministic_algorithms(True, warn_only=True)
+        deterministic_kernels()
         torch.backends.cudnn.benchmark = False
         torch.backends.cudnn.deterministic = True
+
+
+def deterministic_kernels() -> None:
+    """``torch.use_deterministic_algorithms(True, warn_only=True)``, without the import of
+    ``torch._inductor`` that the call makes to set inductor's own flag too: 2.4 s a process, most of a
+    small stage's start. Nothing here compiles with inductor, so its flag is left alone while inductor
+    is not loaded; once it is (or where torch lacks the C setter), the public call sets both."""
+    setter = getattr(torch._C, "_set_deterministic_algorithms", None)
+    if setter is None or "torch._inductor.config" in sys.modules:
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    else:
+        setter(True, warn_only=True)
 
 
 def seed_globals(value: int) -> None:

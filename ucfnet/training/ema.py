@@ -24,38 +24,28 @@ from ucfnet.errors import CheckpointError
 from ucfnet.training.engine import LossFn
 
 
+@torch.no_grad()
+def average_into(state: Mapping[str, torch.Tensor], model: nn.Module, decay: float) -> None:
+    """Move the floating-point tensors of ``state`` toward ``model``'s (``decay`` of the old value
+    kept); copy its integer buffers."""
+    current = model.state_dict()
+    floats = [key for key, value in current.items() if value.dtype.is_floating_point]
+    torch._foreach_lerp_([state[key] for key in floats], [current[key].detach() for key in floats], 1.0 - decay)
+    for key, value in current.items():
+        if not value.dtype.is_floating_point:
+            state[key].copy_(value)
+
+
 class Ema:
-    """An exponential moving average of a network's floating-point state (buffers copied).
+    """An exponential moving average of a network's state, kept in copies of its tensors."""
 
-    With ``share`` the average is kept in ``model``'s own tensors, wherever the network has moved (the
-    EMA teacher is that network); otherwise in copies of them.
-    """
-
-    def __init__(self, model: nn.Module, decay: float, *, share: bool = False) -> None:
+    def __init__(self, model: nn.Module, decay: float) -> None:
         self.decay = decay
-        self._shared = model if share else None
-        self._state = None if share else {k: v.detach().clone() for k, v in model.state_dict().items()}
+        self.state = {k: v.detach().clone() for k, v in model.state_dict().items()}
 
-    @property
-    def state(self) -> dict[str, torch.Tensor]:
-        return self._shared.state_dict() if self._shared is not None else self._state
-
-    @state.setter
-    def state(self, value: dict[str, torch.Tensor]) -> None:
-        if self._shared is not None:
-            raise ValueError("a shared EMA lives in its network's tensors; load them into the network instead")
-        self._state = value
-
-    @torch.no_grad()
     def update(self, model: nn.Module) -> None:
         """Move the average toward ``model``'s current state (integer buffers are copied)."""
-        current, state = model.state_dict(), self.state
-        floats = [key for key, value in current.items() if value.dtype.is_floating_point]
-        torch._foreach_lerp_([state[key] for key in floats], [current[key].detach() for key in floats],
-                             1.0 - self.decay)
-        for key, value in current.items():
-            if not value.dtype.is_floating_point:
-                state[key].copy_(value)
+        average_into(self.state, model, self.decay)
 
 
 class EmaTeacher:
@@ -63,22 +53,23 @@ class EmaTeacher:
 
     def __init__(self, student: nn.Module, decay: float, agreement_px: float) -> None:
         self.student, self.agreement_px = student, float(agreement_px)
+        self.decay = decay
         self.network = copy.deepcopy(student).eval().requires_grad_(False)
-        self.ema = Ema(self.network, decay, share=True)
 
     def update(self) -> None:
-        """One step of the average toward the student (run after each optimiser step)."""
-        self.ema.update(self.student)
+        """One step of the average toward the student (run after each optimiser step): the average
+        lives in the teacher network's own tensors, wherever the engine has moved it."""
+        average_into(self.network.state_dict(), self.student, self.decay)
 
     def state_dict(self) -> dict[str, torch.Tensor]:
-        return {key: value.detach().cpu().clone() for key, value in self.ema.state.items()}
+        return {key: value.detach().cpu().clone() for key, value in self.network.state_dict().items()}
 
     def load_state_dict(self, state: Mapping[str, torch.Tensor] | None) -> None:
-        if state is None or set(state) != set(self.ema.state):
+        if state is None or set(state) != set(self.network.state_dict()):
             raise CheckpointError("the resume checkpoint holds no EMA teacher of this network; delete it to "
                                   "start the round afresh")
         with torch.no_grad():
-            for key, value in self.ema.state.items():
+            for key, value in self.network.state_dict().items():
                 value.copy_(state[key])
 
     @torch.no_grad()
