@@ -187,19 +187,6 @@ def test_the_pipeline_flow_run_in_the_prefect_ui(
     assert all(shot.stat().st_size > 10_000 for shot in look.screenshots)
 
 
-def test_threshold_change_reruns_round_two_onward(project: Path, first_repro: subprocess.CompletedProcess[str]) -> None:
-    params = yaml.safe_load((project / "params.yaml").read_text())
-    params["rounds"]["r2"]["threshold"] = 0.35
-    (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    diff = run(["dvc", "params", "diff"], project).stdout
-    assert "rounds.r2.threshold" in diff and "0.35" in diff
-    result = run(["dvc", "repro"], project)
-    # validate checks every edit; its output is unchanged, so only the stages reading the key re-run
-    assert ran_stages(result.stdout) == ROUND_TWO_ON
-    run(["git", "checkout", "--", "params.yaml", "dvc.lock"], project)
-    run(["dvc", "checkout", "-q"], project, check=False)
-
-
 def test_the_teacher_recipe_of_docs_teacher_md_on_round_two(
     project: Path, first_repro: subprocess.CompletedProcess[str], tmp_path: Path,
 ) -> None:
@@ -269,12 +256,19 @@ def test_pixel_uncertainty_change_reruns_area_net_onward(
     run(["dvc", "checkout", "-q"], project, check=False)
 
 
-def test_experiments_are_listed(project: Path, first_repro: subprocess.CompletedProcess[str]) -> None:
-    result = run(["dvc", "exp", "run", "-S", "rounds.r2.threshold=0.3", "--name", "r2-t030"], project)
-    # the experiment restores every earlier output (the live/ curves included), so only round 2 on re-runs
+def test_a_threshold_change_is_diffed_reruns_round_two_onward_and_is_listed(
+    project: Path, first_repro: subprocess.CompletedProcess[str]
+) -> None:
+    params = yaml.safe_load((project / "params.yaml").read_text())
+    params["rounds"]["r2"]["threshold"] = 0.35
+    (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    diff = run(["dvc", "params", "diff"], project).stdout
+    assert "rounds.r2.threshold" in diff and "0.35" in diff
+    result = run(["dvc", "exp", "run", "--name", "r2-t035"], project)
+    # validate checks every edit; its output is unchanged, so only the stages reading the key re-run
     assert ran_stages(result.stdout) == ROUND_TWO_ON
     shown = run(["dvc", "exp", "show", "--no-pager", "--json"], project).stdout
-    assert "r2-t030" in shown
+    assert "r2-t035" in shown
     table = run(["dvc", "exp", "show", "--no-pager", "--md"], project).stdout
     assert "rounds.r2.threshold" in table or "threshold" in table
 
