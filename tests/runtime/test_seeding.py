@@ -34,4 +34,3 @@ def test_the_flags_are_set_and_inductor_is_not_imported() -> None:
 
 def test_with_inductor_loaded_its_flag_is_set_too() -> None:
     assert _run(REFERENCE) == "True True True"
-
