@@ -47,6 +47,19 @@ def test_the_shipped_weights_are_the_release_of_the_campaign_at_its_logged_step(
     assert torch.load(_shipped(), weights_only=True)["payload_sha256"]  # the whole payload is checked on load
 
 
+def test_the_users_docs_name_the_shipped_release_not_an_earlier_one():
+    """A release leaves the earlier ones in ``weights/`` (their commands still run), so a doc that
+    still names one would pass the doc-commands test while it points users at old weights. The lab
+    notebook (``docs/results.md``) names the release each experiment ran from, on purpose."""
+    shipped = _shipped().name
+    docs = [ROOT / "README.md", CARD, *sorted((ROOT / "docs").glob("*.md"))]
+    stale = [f"{doc.relative_to(ROOT)}:{number}: {name}"
+             for doc in docs if doc.name != "results.md"
+             for number, line in enumerate(doc.read_text().splitlines(), 1)
+             for name in re.findall(r"ucfnet-campaign-step\d+-w[\d.]+\.pt", line) if name != shipped]
+    assert not stale, f"name {shipped}, the shipped release, in: " + "; ".join(stale)
+
+
 def test_the_card_names_the_files_sha256():
     card = CARD.read_text()
     name = _shipped().name
