@@ -85,6 +85,7 @@ stages:
       - ucfnet/__init__.py
       - ucfnet/config.py
       - ucfnet/data/__init__.py
+      - ucfnet/data/classical_stereo.py
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
       - ucfnet/data/motorcycle.py
@@ -94,6 +95,7 @@ stages:
       - ucfnet/data/rescale.py
       - ucfnet/data/specs.py
       - ucfnet/data/synthetic.py
+      - ucfnet/data/target_checks.py
       - ucfnet/data/textures.py
       - ucfnet/errors.py
       - ucfnet/io/__init__.py
@@ -103,9 +105,6 @@ stages:
       - ucfnet/models/__init__.py
       - ucfnet/models/ops/__init__.py
       - ucfnet/models/ops/switch.py
-      - ucfnet/pseudo_labels/__init__.py
-      - ucfnet/pseudo_labels/classical.py
-      - ucfnet/pseudo_labels/target_checks.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
@@ -133,6 +132,7 @@ stages:
       - ucfnet/__init__.py
       - ucfnet/config.py
       - ucfnet/data/__init__.py
+      - ucfnet/data/classical_stereo.py
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
       - ucfnet/data/motorcycle.py
@@ -142,6 +142,7 @@ stages:
       - ucfnet/data/rescale.py
       - ucfnet/data/specs.py
       - ucfnet/data/synthetic.py
+      - ucfnet/data/target_checks.py
       - ucfnet/data/textures.py
       - ucfnet/errors.py
       - ucfnet/io/__init__.py
@@ -151,9 +152,6 @@ stages:
       - ucfnet/models/__init__.py
       - ucfnet/models/ops/__init__.py
       - ucfnet/models/ops/switch.py
-      - ucfnet/pseudo_labels/__init__.py
-      - ucfnet/pseudo_labels/classical.py
-      - ucfnet/pseudo_labels/target_checks.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
@@ -384,12 +382,14 @@ stages:
         - ucfnet/colorize.py
         - ucfnet/config.py
         - ucfnet/data/__init__.py
+        - ucfnet/data/classical_stereo.py
         - ucfnet/data/formats.py
         - ucfnet/data/manifest.py
         - ucfnet/data/pairs.py
         - ucfnet/data/rectification.py
         - ucfnet/data/rescale.py
         - ucfnet/data/specs.py
+        - ucfnet/data/target_checks.py
         - ucfnet/errors.py
         - ucfnet/inference/__init__.py
         - ucfnet/inference/predictor.py
@@ -425,11 +425,9 @@ stages:
         - ucfnet/models/stereo/refinement.py
         - ucfnet/models/stereo/uncertainty.py
         - ucfnet/pseudo_labels/__init__.py
-        - ucfnet/pseudo_labels/classical.py
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/ledger.py
         - ucfnet/pseudo_labels/store.py
-        - ucfnet/pseudo_labels/target_checks.py
         - ucfnet/pseudo_labels/teacher_maps.py
         - ucfnet/runtime/__init__.py
         - ucfnet/runtime/allocator.py
@@ -470,12 +468,14 @@ stages:
         - ucfnet/__init__.py
         - ucfnet/config.py
         - ucfnet/data/__init__.py
+        - ucfnet/data/classical_stereo.py
         - ucfnet/data/formats.py
         - ucfnet/data/manifest.py
         - ucfnet/data/pairs.py
         - ucfnet/data/rectification.py
         - ucfnet/data/rescale.py
         - ucfnet/data/specs.py
+        - ucfnet/data/target_checks.py
         - ucfnet/errors.py
         - ucfnet/inference/__init__.py
         - ucfnet/inference/store.py
@@ -490,10 +490,8 @@ stages:
         - ucfnet/models/ops/__init__.py
         - ucfnet/models/ops/switch.py
         - ucfnet/pseudo_labels/__init__.py
-        - ucfnet/pseudo_labels/classical.py
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/store.py
-        - ucfnet/pseudo_labels/target_checks.py
         - ucfnet/pseudo_labels/teacher_maps.py
         - ucfnet/runtime/__init__.py
         - ucfnet/runtime/allocator.py
@@ -536,6 +534,7 @@ stages:
         - ucfnet/__init__.py
         - ucfnet/config.py
         - ucfnet/data/__init__.py
+        - ucfnet/data/classical_stereo.py
         - ucfnet/data/formats.py
         - ucfnet/data/manifest.py
         - ucfnet/data/pairs.py
@@ -556,7 +555,6 @@ stages:
         - ucfnet/models/ops/__init__.py
         - ucfnet/models/ops/switch.py
         - ucfnet/pseudo_labels/__init__.py
-        - ucfnet/pseudo_labels/classical.py
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/store.py
         - ucfnet/pseudo_labels/teacher_maps.py
@@ -596,6 +594,7 @@ stages:
         - ucfnet/data/__init__.py
         - ucfnet/data/augment.py
         - ucfnet/data/campaign_augment.py
+        - ucfnet/data/classical_stereo.py
         - ucfnet/data/formats.py
         - ucfnet/data/manifest.py
         - ucfnet/data/mixing.py
@@ -641,7 +640,6 @@ stages:
         - ucfnet/models/stereo/refinement.py
         - ucfnet/models/stereo/uncertainty.py
         - ucfnet/pseudo_labels/__init__.py
-        - ucfnet/pseudo_labels/classical.py
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/store.py
         - ucfnet/pseudo_labels/teacher_maps.py
@@ -714,6 +712,7 @@ stages:
       - ucfnet/__init__.py
       - ucfnet/config.py
       - ucfnet/data/__init__.py
+      - ucfnet/data/classical_stereo.py
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
@@ -732,7 +731,6 @@ stages:
       - ucfnet/models/ops/__init__.py
       - ucfnet/models/ops/switch.py
       - ucfnet/pseudo_labels/__init__.py
-      - ucfnet/pseudo_labels/classical.py
       - ucfnet/pseudo_labels/filters.py
       - ucfnet/pseudo_labels/ledger.py
       - ucfnet/pseudo_labels/store.py
@@ -774,6 +772,7 @@ stages:
       - ucfnet/data/__init__.py
       - ucfnet/data/augment.py
       - ucfnet/data/campaign_augment.py
+      - ucfnet/data/classical_stereo.py
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
       - ucfnet/data/mixing.py
@@ -825,7 +824,6 @@ stages:
       - ucfnet/mono/experiment.py
       - ucfnet/mono/kinds.py
       - ucfnet/pseudo_labels/__init__.py
-      - ucfnet/pseudo_labels/classical.py
       - ucfnet/pseudo_labels/filters.py
       - ucfnet/pseudo_labels/teacher_maps.py
       - ucfnet/runtime/__init__.py
@@ -875,12 +873,14 @@ stages:
       - ucfnet/colorize.py
       - ucfnet/config.py
       - ucfnet/data/__init__.py
+      - ucfnet/data/classical_stereo.py
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
       - ucfnet/data/pairs.py
       - ucfnet/data/rectification.py
       - ucfnet/data/rescale.py
       - ucfnet/data/specs.py
+      - ucfnet/data/target_checks.py
       - ucfnet/errors.py
       - ucfnet/evaluation/__init__.py
       - ucfnet/evaluation/baselines.py
@@ -926,11 +926,9 @@ stages:
       - ucfnet/models/stereo/refinement.py
       - ucfnet/models/stereo/uncertainty.py
       - ucfnet/pseudo_labels/__init__.py
-      - ucfnet/pseudo_labels/classical.py
       - ucfnet/pseudo_labels/filters.py
       - ucfnet/pseudo_labels/ledger.py
       - ucfnet/pseudo_labels/store.py
-      - ucfnet/pseudo_labels/target_checks.py
       - ucfnet/pseudo_labels/teacher_maps.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py

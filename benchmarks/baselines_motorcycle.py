@@ -21,13 +21,13 @@ import numpy as np
 from skimage import data
 from tqdm import tqdm
 
+from ucfnet.data.classical_stereo import lrc_mask, sgbm_disparity
 from ucfnet.evaluation.baselines import network_lrc
 from ucfnet.evaluation.sparsification import oracle_curve, sparsification_curve
 from ucfnet.inference.predictor import predict_pair
 from ucfnet.io.atomic import atomic_write_text
 from ucfnet.io.checkpoints import load_checkpoint
 from ucfnet.metrics import disparity_metrics, valid_ground_truth
-from ucfnet.pseudo_labels.classical import lrc_mask, sgbm_disparity
 from ucfnet.runtime.devices import resolve_device
 
 REFERENCE = {"sgbm_density": 87.0, "sgbm_bad2": 7.6, "lrc_density": 80.0, "lrc_bad2": 6.5, "dense_bad2": 19.3}

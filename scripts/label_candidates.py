@@ -20,10 +20,10 @@ import json
 import numpy as np
 
 from ucfnet.config import load_params
+from ucfnet.data.classical_stereo import DEFAULT_LRC_THRESHOLD, pair_sgbm
 from ucfnet.data.formats import read_disparity
 from ucfnet.evaluation.label_sources import PixelSet, pool, round_label_sources
 from ucfnet.inference.store import read_prediction, read_prediction_table
-from ucfnet.pseudo_labels.classical import DEFAULT_LRC_THRESHOLD, pair_sgbm
 from ucfnet.pseudo_labels.filters import keep_below, label_quality, sgbm_area_mask, sgbm_lrc_mask
 from ucfnet.runtime.datasets import target_pairs
 from ucfnet.runtime.paths import round_dir

@@ -23,12 +23,12 @@ import cv2
 import numpy as np
 import torch
 
+from ucfnet.data.classical_stereo import flip_columns, lrc_discrepancy
 from ucfnet.data.formats import read_disparity, read_image
 from ucfnet.evaluation.label_sources import best_pixels
 from ucfnet.inference.predictor import predict_pair
 from ucfnet.io.checkpoints import load_checkpoint
 from ucfnet.metrics import disparity_metrics, valid_ground_truth
-from ucfnet.pseudo_labels.classical import flip_columns, lrc_discrepancy
 from ucfnet.pseudo_labels.filters import label_quality
 from ucfnet.runtime.datasets import dataset_pairs
 

@@ -4,10 +4,10 @@ Unrectified pairs get no label unless their spec says ``unrectified=keep``."""
 from __future__ import annotations
 
 from ucfnet.config import params_hash
+from ucfnet.data.target_checks import training_pairs
 from ucfnet.io.checksums import file_checksum
 from ucfnet.io.jsonio import write_json
 from ucfnet.pseudo_labels.store import write_round_labels
-from ucfnet.pseudo_labels.target_checks import training_pairs
 from ucfnet.runtime.datasets import target_pairs_by_spec
 from ucfnet.runtime.paths import METRICS, round_dir
 from ucfnet.runtime.stage import parse_round, run_stage, start_stage

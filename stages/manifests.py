@@ -11,7 +11,7 @@ import functools
 
 from ucfnet.data.prepare import write_manifests
 from ucfnet.data.specs import MANIFEST_GROUPS
-from ucfnet.pseudo_labels.target_checks import auto_scale
+from ucfnet.data.target_checks import auto_scale
 from ucfnet.runtime.paths import DATA_ROOT
 from ucfnet.runtime.stage import run_stage, start_stage
 

@@ -3,11 +3,11 @@ after checking that every target's disparity range fits the model's max_disp at 
 
 from __future__ import annotations
 
+from ucfnet.data.target_checks import check_disparity_ranges
 from ucfnet.inference.predictor import predict_pairs
 from ucfnet.io.checkpoints import load_checkpoint
 from ucfnet.io.jsonio import write_json
 from ucfnet.pseudo_labels.ledger import TARGETS_KEY, prediction_metrics, target_scales
-from ucfnet.pseudo_labels.target_checks import check_disparity_ranges
 from ucfnet.runtime.datasets import target_pairs, target_pairs_by_spec
 from ucfnet.runtime.paths import METRICS, round_dir
 from ucfnet.runtime.precision import set_precision

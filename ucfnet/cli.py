@@ -56,9 +56,9 @@ def _infer(args: argparse.Namespace) -> None:
         return
     from ucfnet.data.pairs import TARGET_DOMAIN, make_pair
     from ucfnet.data.rescale import check_scale_fits
+    from ucfnet.data.target_checks import check_disparity_range
     from ucfnet.inference.predictor import infer_to_directory
     from ucfnet.io.checkpoints import load_checkpoint
-    from ucfnet.pseudo_labels.target_checks import check_disparity_range
     from ucfnet.runtime.devices import resolve_device
 
     pair = dataclasses.replace(make_pair(args.left, args.right, dataset="pair", domain=TARGET_DOMAIN,

@@ -10,10 +10,10 @@ import pytest
 import torch
 from torch import nn
 
+from ucfnet.data.classical_stereo import lrc_discrepancy, lrc_mask, sgbm_disparity, warp_right_to_left
 from ucfnet.errors import ConfigError
 from ucfnet.evaluation.baselines import network_lrc
 from ucfnet.io.checkpoints import Checkpoint
-from ucfnet.pseudo_labels.classical import lrc_discrepancy, lrc_mask, sgbm_disparity, warp_right_to_left
 
 H, W = 8, 60
 BACKGROUND, FOREGROUND = 2.0, 8.0

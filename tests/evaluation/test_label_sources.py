@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from ucfnet.data.classical_stereo import LRCResult
 from ucfnet.evaluation.label_sources import PixelSet, best_pixels, compare_sources, pool
 from ucfnet.evaluation.report import label_sources_table
-from ucfnet.pseudo_labels.classical import LRCResult
 
 
 def test_best_pixels_keeps_the_lowest_scores_among_valid_ones():

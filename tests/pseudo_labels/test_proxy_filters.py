@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from ucfnet.config import SgbmParams
+from ucfnet.data.classical_stereo import LRCResult
 from ucfnet.data.formats import read_kitti_disparity, write_image
 from ucfnet.data.pairs import StereoPair
 from ucfnet.errors import ConfigError
 from ucfnet.inference.store import PREDICTION_SCHEMA, PREDICTIONS_TABLE, Prediction, save_prediction
 from ucfnet.io.tables import write_rows
-from ucfnet.pseudo_labels.classical import LRCResult
 from ucfnet.pseudo_labels.filters import filter_mask, label_from_prediction
 from ucfnet.pseudo_labels.store import write_round_labels
 

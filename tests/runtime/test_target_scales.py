@@ -16,9 +16,9 @@ from ucfnet.data.manifest import read_auto_scale
 from ucfnet.data.prepare import write_manifests
 from ucfnet.data.specs import manifest_path, spec_name
 from ucfnet.data.synthetic import generate_synthetic_domain
+from ucfnet.data.target_checks import auto_scale, estimate_disparity_range, suggested_scale
 from ucfnet.errors import ConfigError, DatasetError
 from ucfnet.pseudo_labels.ledger import target_scales
-from ucfnet.pseudo_labels.target_checks import auto_scale, estimate_disparity_range, suggested_scale
 from ucfnet.runtime.datasets import dataset_pairs, target_pairs_by_spec
 from ucfnet.spec_options import SpecOptions, split_options
 

@@ -31,7 +31,7 @@ MANIFEST_SCHEMA = pa.schema([
     pa.field("width", pa.int32(), nullable=False),
     pa.field("has_gt", pa.bool_(), nullable=False),
     # the scale a ``SPEC?scale=auto`` of this dataset is seen at, chosen once by the target_manifests
-    # stage (:func:`ucfnet.pseudo_labels.target_checks.auto_scale`); null when no spec asks for auto
+    # stage (:func:`ucfnet.data.target_checks.auto_scale`); null when no spec asks for auto
     pa.field("auto_scale", pa.float64(), nullable=True),
 ])
 

@@ -8,7 +8,7 @@ feature more than :data:`MAX_NEGATIVE_DISPARITY_PX` to the right of the left one
 median |Δy| of the rest, in input pixels. (Repetitive textures make cross-checked matches alone
 stray by pixels on exactly rectified synthetic pairs; the ratio test and the sign keep them at 0.)
 A pair whose median is above :data:`MAX_ROW_OFFSET_PX` is *unrectified*; the pipeline leaves such pairs out of training
-unless their spec says ``unrectified=keep`` (:mod:`ucfnet.pseudo_labels.target_checks`). A pair
+unless their spec says ``unrectified=keep`` (:mod:`ucfnet.data.target_checks`). A pair
 with fewer than :data:`MIN_MATCHES` matches (a textureless scene) cannot be judged and passes.
 """
 

@@ -2,7 +2,7 @@
 
 :func:`network_lrc` is the image-level LRC of the checkpoint's stereo network: the right-view
 disparity comes from the horizontally flipped, swapped pair (right' = flip(left), left' = flip(right)).
-The classical one, SGBM with the same check, is :func:`ucfnet.pseudo_labels.classical.sgbm_disparity`.
+The classical one, SGBM with the same check, is :func:`ucfnet.data.classical_stereo.sgbm_disparity`.
 """
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ucfnet.data.classical_stereo import LRCResult, flip_columns, lrc_discrepancy
 from ucfnet.inference.predictor import predict_pair
 from ucfnet.io.checkpoints import Checkpoint
-from ucfnet.pseudo_labels.classical import LRCResult, flip_columns, lrc_discrepancy
 
 
 def network_lrc(

@@ -26,11 +26,11 @@ import numpy as np
 from tqdm import tqdm
 
 from ucfnet.config import SgbmParams
+from ucfnet.data.classical_stereo import DEFAULT_LRC_THRESHOLD, LRCResult, pair_sgbm
 from ucfnet.data.formats import read_disparity
 from ucfnet.data.pairs import StereoPair
 from ucfnet.inference.store import read_prediction, read_prediction_table
 from ucfnet.metrics import valid_ground_truth
-from ucfnet.pseudo_labels.classical import DEFAULT_LRC_THRESHOLD, LRCResult, pair_sgbm
 from ucfnet.pseudo_labels.filters import label_quality
 from ucfnet.pseudo_labels.store import read_label_table
 

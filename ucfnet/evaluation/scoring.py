@@ -19,6 +19,7 @@ from tqdm import tqdm
 from ucfnet.data.formats import read_disparity, read_image, read_occlusion_mask
 from ucfnet.data.pairs import StereoPair, nonoccluded_mask_path
 from ucfnet.data.specs import resolve_dataset
+from ucfnet.data.target_checks import check_disparity_range
 from ucfnet.errors import DatasetError, InputFileError
 from ucfnet.evaluation.report import METRIC_LABELS, Table, markdown_table
 from ucfnet.headline import headline_metric
@@ -27,7 +28,6 @@ from ucfnet.io.atomic import atomic_write_text
 from ucfnet.io.checkpoints import Checkpoint, load_checkpoint
 from ucfnet.io.jsonio import json_safe
 from ucfnet.metrics import ErrorCounts, error_counts, valid_ground_truth
-from ucfnet.pseudo_labels.target_checks import check_disparity_range
 from ucfnet.runtime.devices import resolve_device
 
 METRIC_KEYS = ("epe", "d1_all", "bad1", "bad2", "bad3")
@@ -235,7 +235,7 @@ def evaluate_checkpoint(
 
     Returns pooled EPE, D1_all, bad-1/2/3 (percent) and per-pair rows; a dataset without ground
     truth raises :class:`DatasetError`. ``check_range`` first refuses a dataset whose disparities
-    exceed the network's ``max_disp`` at its scale (:mod:`ucfnet.pseudo_labels.target_checks`).
+    exceed the network's ``max_disp`` at its scale (:mod:`ucfnet.data.target_checks`).
     """
     torch_device = resolve_device(device) if isinstance(device, str) else device
     pairs = pairs_with_ground_truth(spec, data_root)

@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ucfnet.data.classical_stereo import LRCResult, check_sgbm_fits, sgbm_at_scale
 from ucfnet.data.pairs import StereoPair
 from ucfnet.metrics import ErrorCounts, error_counts
-from ucfnet.pseudo_labels.classical import LRCResult, check_sgbm_fits, sgbm_at_scale
 
 #: the pseudo-model name SGBM's own metrics are stored under
 SGBM_MODEL = "sgbm"

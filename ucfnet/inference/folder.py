@@ -21,7 +21,7 @@ Contract:
   written last, atomically.
 * Wrong input (an unknown spec, an empty dataset, pair ids that collide once made safe, a dataset
   whose disparities exceed the network's ``max_disp`` at its scale:
-  :mod:`ucfnet.pseudo_labels.target_checks`) is one :class:`ucfnet.errors.UCFNetError` naming it,
+  :mod:`ucfnet.data.target_checks`) is one :class:`ucfnet.errors.UCFNetError` naming it,
   raised before any pair is predicted.
 """
 
@@ -40,13 +40,13 @@ from tqdm import tqdm
 
 from ucfnet.data.pairs import StereoPair
 from ucfnet.data.specs import scan_dataset
+from ucfnet.data.target_checks import check_disparity_range
 from ucfnet.errors import DatasetError
 from ucfnet.inference.predictor import INFER_RECORD, infer_to_directory
 from ucfnet.inference.store import PathLike
 from ucfnet.io.checkpoints import Checkpoint, load_checkpoint
 from ucfnet.io.checksums import file_checksum
 from ucfnet.io.jsonio import write_json
-from ucfnet.pseudo_labels.target_checks import check_disparity_range
 from ucfnet.runtime.devices import resolve_device
 from ucfnet.runtime.precision import precision
 

@@ -13,10 +13,10 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ucfnet.data.classical_stereo import flip_columns
 from ucfnet.data.formats import read_image
 from ucfnet.data.pairs import StereoPair
 from ucfnet.data.rescale import disparity_to_input, resize_image
-from ucfnet.pseudo_labels.classical import flip_columns
 
 #: a stereo model: (left, right) H×W×3 RGB in [0, 1] → the left view's disparity, H×W
 Disparity = Callable[[np.ndarray, np.ndarray], np.ndarray]

@@ -16,7 +16,7 @@ Each keeps a pixel when a confidence test passes; ``threshold`` is the filter's 
   agreement within ``agreement_px``, and the network's U_area < t (``area``). Its uncertainty map,
   for the label metadata, is the disagreement ``|teacher − network|`` in px.
 
-The ``sgbm*`` filters need the pair's SGBM result (:func:`ucfnet.pseudo_labels.classical.pair_sgbm`),
+The ``sgbm*`` filters need the pair's SGBM result (:func:`ucfnet.data.classical_stereo.pair_sgbm`),
 ``teacher`` the pair's :class:`~ucfnet.pseudo_labels.teacher_maps.TeacherView`.
 """
 
@@ -25,11 +25,11 @@ from __future__ import annotations
 import numpy as np
 
 from ucfnet.config import FILTERS, SgbmParams
+from ucfnet.data.classical_stereo import DEFAULT_LRC_THRESHOLD, LRCResult, pair_sgbm
 from ucfnet.data.pairs import StereoPair
 from ucfnet.errors import ConfigError
 from ucfnet.inference.store import Prediction
 from ucfnet.metrics import disparity_metrics, valid_ground_truth
-from ucfnet.pseudo_labels.classical import DEFAULT_LRC_THRESHOLD, LRCResult, pair_sgbm
 from ucfnet.pseudo_labels.teacher_maps import TeacherView
 
 METHODS = FILTERS

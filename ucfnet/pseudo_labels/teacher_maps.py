@@ -24,10 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from ucfnet.config import TeacherParams
+from ucfnet.data.classical_stereo import lrc_discrepancy
 from ucfnet.data.formats import read_disparity
 from ucfnet.data.pairs import StereoPair
 from ucfnet.errors import InputFileError
-from ucfnet.pseudo_labels.classical import lrc_discrepancy
 
 PathLike = str | os.PathLike[str]
 

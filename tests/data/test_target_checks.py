@@ -16,7 +16,7 @@ from ucfnet.data.formats import read_calib, read_image, write_calib, write_image
 from ucfnet.data.specs import scan_dataset
 from ucfnet.data.synthetic import generate_synthetic_domain
 from ucfnet.errors import DisparityRangeError
-from ucfnet.pseudo_labels.target_checks import (
+from ucfnet.data.target_checks import (
     check_disparity_range,
     estimate_disparity_range,
     suggested_scale,
@@ -68,7 +68,7 @@ def test_calib_ndisp_beyond_the_range_suggests_a_scale_without_failing(wide: Pat
     for calib in generous.glob("*/calib.txt"):
         write_calib(calib, dataclasses.replace(read_calib(calib), ndisp=100))
     spec = f"middlebury:{generous}?scale=0.5"
-    with caplog.at_level(logging.WARNING, logger="ucfnet.pseudo_labels.target_checks"):
+    with caplog.at_level(logging.WARNING, logger="ucfnet.data.target_checks"):
         estimate = check_disparity_range(spec, scan_dataset(spec, tmp_path).pairs, MAX_DISP)  # 30 px fit 32
     assert estimate.disparity_px * 0.5 <= MAX_DISP
     assert "ndisp = 100" in caplog.text and "?scale=0.25" in caplog.text
@@ -82,7 +82,7 @@ def test_a_refusal_with_a_calib_ndisp_is_its_one_message(wide: Path, tmp_path: P
     for calib in generous.glob("*/calib.txt"):
         write_calib(calib, dataclasses.replace(read_calib(calib), ndisp=100))
     spec = f"middlebury:{generous}"
-    with caplog.at_level(logging.WARNING, logger="ucfnet.pseudo_labels.target_checks"), \
+    with caplog.at_level(logging.WARNING, logger="ucfnet.data.target_checks"), \
             pytest.raises(DisparityRangeError, match=r"calib\.txt ndisp = 100") as error:
         check_disparity_range(spec, scan_dataset(spec, tmp_path).pairs, MAX_DISP)
     assert caplog.records == [] and "?scale=0.25" in str(error.value)
@@ -96,7 +96,7 @@ def test_unrectified_pairs_leave_training_unless_the_spec_keeps_them(wide: Path,
     write_image(scene / "im1.png", np.roll(right, 4, axis=0))  # rows 4 px off
     spec = f"middlebury:{bent}"
     pairs = scan_dataset(spec, tmp_path).pairs
-    with caplog.at_level(logging.WARNING, logger="ucfnet.pseudo_labels.target_checks"):
+    with caplog.at_level(logging.WARNING, logger="ucfnet.data.target_checks"):
         kept = training_pairs({spec: pairs})
     assert [p.left.parent.name for p in kept] == [p.left.parent.name for p in pairs[1:]]
     assert "rows off by" in caplog.text and "unrectified=keep" in caplog.text

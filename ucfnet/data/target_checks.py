@@ -32,7 +32,7 @@ from ucfnet.data.pairs import StereoPair
 from ucfnet.data.rectification import MAX_ROW_OFFSET_PX, pair_row_alignment
 from ucfnet.data.rescale import resize_image
 from ucfnet.errors import DisparityRangeError
-from ucfnet.pseudo_labels.classical import lrc_mask, sgbm_disparity
+from ucfnet.data.classical_stereo import lrc_mask, sgbm_disparity
 from ucfnet.spec_options import split_options
 
 log = logging.getLogger(__name__)

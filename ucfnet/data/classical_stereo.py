@@ -1,7 +1,9 @@
 """Classical stereo as a confidence source: OpenCV StereoSGBM with a left-right check (LRC).
 
 The pseudo-label generator of earlier adaptation work (Tonioni et al., ICCV 2017; Poggi et al.,
-2021), here both the ``sgbm`` label filters and the classical baseline of the evaluation.
+2021), here the ``sgbm`` label filters, the classical baseline of the evaluation and the
+targets' disparity-range estimate (:mod:`ucfnet.data.target_checks`). It needs only images, so it
+lives in ``data/``, below every room that uses it.
 :func:`sgbm_disparity` returns the left-view disparity, the right-view disparity and the LRC
 discrepancy ``|d_L(x) − d_R(x − d_L(x))|``, an uncertainty map (``inf`` where the check cannot be
 made) that can be ranked in sparsification curves or thresholded with :func:`lrc_mask`.
