@@ -62,7 +62,7 @@ pretrain:
   loss_weights: {stage3: 0.5, stage2: 0.7, stage1: 1.0, refined: 1.0}
   checkpoint_every: 100
   num_workers: 0
-  init_checkpoint: weights/ucfnet-campaign-step07132-w0.25.pt  # where pre-training starts: the shipped weights (a DVC
+  init_checkpoint: weights/ucfnet-campaign-step30000-w0.25.pt  # where pre-training starts: the shipped weights (a DVC
                         # dep of pretrain, templated in dvc.yaml: a DVC profile names a file). Unset here,
                         # pretrain.init_format is ucfnet; cfnet (CFNet's own checkpoint, converted in this
                         # stage): params/cfnet.yaml; scratch (a seeded network): params/paper.yaml
