@@ -47,17 +47,38 @@ def test_the_shipped_weights_are_the_release_of_the_campaign_at_its_logged_step(
     assert torch.load(_shipped(), weights_only=True)["payload_sha256"]  # the whole payload is checked on load
 
 
+_GENERATED = re.compile(r"<!-- generated:(\S+) .*?<!-- /generated:\1 -->", re.DOTALL)
+
+
+def _without_generated_blocks(text: str) -> str:
+    """``text`` with each ``ucfnet results`` block blanked, its lines kept (so line numbers hold)."""
+    return _GENERATED.sub(lambda block: "\n" * block.group(0).count("\n"), text)
+
+
 def test_the_users_docs_name_the_shipped_release_not_an_earlier_one():
     """A release leaves the earlier ones in ``weights/`` (their commands still run), so a doc that
     still names one would pass the doc-commands test while it points users at old weights. The lab
-    notebook (``docs/results.md``) names the release each experiment ran from, on purpose."""
+    notebook (``docs/results.md``) names the release each experiment ran from, on purpose, and so do
+    the generated tables (a variant's row names the start it ran from; the results-tables test holds
+    them to the committed metrics)."""
     shipped = _shipped().name
     docs = [ROOT / "README.md", CARD, *sorted((ROOT / "docs").glob("*.md"))]
     stale = [f"{doc.relative_to(ROOT)}:{number}: {name}"
              for doc in docs if doc.name != "results.md"
-             for number, line in enumerate(doc.read_text().splitlines(), 1)
+             for number, line in enumerate(_without_generated_blocks(doc.read_text()).splitlines(), 1)
              for name in re.findall(r"ucfnet-campaign-step\d+-w[\d.]+\.pt", line) if name != shipped]
     assert not stale, f"name {shipped}, the shipped release, in: " + "; ".join(stale)
+
+
+def test_a_stale_release_in_prose_is_found_and_one_in_a_generated_block_is_not():
+    text = ("see weights/ucfnet-campaign-step00001-w0.25.pt\n"
+            "<!-- generated:x by `ucfnet results`: do not edit -->\n"
+            "| from `weights/ucfnet-campaign-step00002-w0.25.pt` |\n"
+            "<!-- /generated:x -->\n"
+            "and weights/ucfnet-campaign-step00003-w0.25.pt\n")
+    kept = _without_generated_blocks(text).splitlines()
+    assert len(kept) == len(text.splitlines())
+    assert "step00001" in kept[0] and "step00003" in kept[4] and "step00002" not in "".join(kept)
 
 
 def test_the_card_names_the_files_sha256():
