@@ -5,8 +5,9 @@ range check, until that moved into ``data/``)."""
 
 from __future__ import annotations
 
-import ast
 from pathlib import Path
+
+from pipeline.import_closure import imported_modules
 
 PACKAGE = Path(__file__).resolve().parents[1] / "ucfnet"
 
@@ -18,15 +19,10 @@ MAY_IMPORT = {
 }
 
 
-def imported_rooms(module: Path) -> set[str]:
-    """The ``ucfnet`` rooms (first name below the package) that ``module`` imports anywhere in it."""
-    names: set[str] = set()
-    for node in ast.walk(ast.parse(module.read_text(encoding="utf-8"))):
-        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            names.add(node.module)
-        elif isinstance(node, ast.Import):
-            names.update(alias.name for alias in node.names)
-    return {name.split(".")[1] for name in names if name.startswith("ucfnet.")}
+def imported_rooms(module: Path, root: Path = PACKAGE.parent) -> set[str]:
+    """The ``ucfnet`` rooms (first name below the package) that ``module`` imports anywhere in it
+    (the deps generator's reading of imports)."""
+    return {name.split(".")[1] for name in imported_modules(root, module) if name.startswith("ucfnet.")}
 
 
 def test_the_low_rooms_import_only_rooms_below_them():
@@ -40,4 +36,4 @@ def test_the_low_rooms_import_only_rooms_below_them():
 def test_an_upward_import_is_found_inside_a_function(tmp_path):
     module = tmp_path / "folder.py"
     module.write_text("def f():\n    from ucfnet.pseudo_labels.filters import apply\n    return apply\n")
-    assert imported_rooms(module) == {"pseudo_labels"}
+    assert imported_rooms(module, root=tmp_path) == {"pseudo_labels"}
