@@ -48,6 +48,23 @@ def test_compare_sources_ranks_each_signal_and_matches_densities():
     assert at_sgbm["sgbm"]["label_d1_all"] == pytest.approx(50.0)
 
 
+def test_the_network_on_the_filters_pixels_shows_what_the_labels_add_over_the_prediction():
+    pixels = _pixels()
+    # the filter labels the third pixel with SGBM's 30 (right) where the network says 36 (wrong),
+    # and the first with SGBM's 15 (wrong by 5 px) where the network is right
+    pixels.round_label = np.array([[15.0, 20.0, 30.0, 0.0]], dtype=np.float32)
+    own = compare_sources(pool([pixels]))["own_cut"]
+    network = own["network_on_round_filter"]
+    assert network["density"] == pytest.approx(own["round_filter"]["density"]) == pytest.approx(0.75)
+    assert own["round_filter"]["label_d1_all"] == pytest.approx(100 / 3)
+    assert network["label_d1_all"] == pytest.approx(100 / 3)
+    assert network["label_epe"] == pytest.approx(2.0) and own["round_filter"]["label_epe"] == pytest.approx(5 / 3)
+    # labels that are the network's own disparity are exactly as precise as it
+    pixels.round_label = np.array([[10.0, 20.0, 36.0, 0.0]], dtype=np.float32)
+    own = compare_sources(pool([pixels]))["own_cut"]
+    assert own["network_on_round_filter"] == own["round_filter"]
+
+
 def test_sgbm_never_reaches_beyond_its_coverage():
     pixels = _pixels()
     pixels.round_label = pixels.disparity.copy()  # a filter labelling every pixel
@@ -68,7 +85,8 @@ def test_pool_drops_u_area_unless_every_pair_has_it():
 def test_label_sources_table_lists_every_source_of_every_round_and_target():
     sources = {"r1": {"synthetic-target": compare_sources(pool([_pixels()]))}}
     table = label_sources_table(sources)
-    assert [row[2] for row in table.rows] == ["SGBM (LRC)", "U_area", "U_pixel", "round's filter"]
+    assert [row[2] for row in table.rows] == ["SGBM (LRC)", "U_area", "U_pixel", "round's filter",
+                                             "the network on the filter's pixels"]
     sgbm_row = table.rows[0]
     assert sgbm_row[:2] == ["r1", "synthetic-target"] and sgbm_row[3] == pytest.approx(50.0)
     assert sgbm_row[4] == pytest.approx(50.0)
