@@ -59,6 +59,9 @@ def test_the_network_on_the_filters_pixels_shows_what_the_labels_add_over_the_pr
     assert own["round_filter"]["label_d1_all"] == pytest.approx(100 / 3)
     assert network["label_d1_all"] == pytest.approx(100 / 3)
     assert network["label_epe"] == pytest.approx(2.0) and own["round_filter"]["label_epe"] == pytest.approx(5 / 3)
+    # the one pixel left out: the network's 48 against 40, a D1 error
+    off = own["network_off_round_filter"]
+    assert off["density"] == pytest.approx(0.25) and off["label_d1_all"] == pytest.approx(100.0)
     # labels that are the network's own disparity are exactly as precise as it
     pixels.round_label = np.array([[10.0, 20.0, 36.0, 0.0]], dtype=np.float32)
     own = compare_sources(pool([pixels]))["own_cut"]
@@ -86,7 +89,8 @@ def test_label_sources_table_lists_every_source_of_every_round_and_target():
     sources = {"r1": {"synthetic-target": compare_sources(pool([_pixels()]))}}
     table = label_sources_table(sources)
     assert [row[2] for row in table.rows] == ["SGBM (LRC)", "U_area", "U_pixel", "round's filter",
-                                             "the network on the filter's pixels"]
+                                             "the network on the filter's pixels",
+                                             "the network off the filter's pixels"]
     sgbm_row = table.rows[0]
     assert sgbm_row[:2] == ["r1", "synthetic-target"] and sgbm_row[3] == pytest.approx(50.0)
     assert sgbm_row[4] == pytest.approx(50.0)

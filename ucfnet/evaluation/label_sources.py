@@ -10,7 +10,8 @@ keeps its best ones, pooled over a dataset (every pixel weighs the same):
 * ``u_pixel``: the network's disparity, ranked by the configured σ read-out;
 * the round's own filter (``round_filter``), at its configured threshold;
 * the predicting network's own disparity on the round filter's pixels (``network_on_round_filter``):
-  what the labels are worth over the prediction they train, pixel for pixel.
+  what the labels are worth over the prediction they train, pixel for pixel; and on the pixels the
+  filter leaves out (``network_off_round_filter``): the errors no label of the round reaches.
 
 Figures come at each source's own cut (SGBM's 1 px check, U_area < 0.2: the paper's) and at two equal
 densities: SGBM's own, and the round filter's. A source that cannot reach a density (SGBM beyond its
@@ -121,7 +122,9 @@ def compare_sources(pixels: PooledPixels) -> dict[str, dict]:
         own["u_area"] = _figures(best_pixels(pixels.disparity, np.where(
             pixels.area < PAPER_AREA_THRESHOLD, pixels.area, np.inf), 1.0), gt)
     own["round_filter"] = _figures(pixels.round_label, gt)
-    own["network_on_round_filter"] = _figures(np.where(pixels.round_label > 0, pixels.disparity, 0.0), gt)
+    labelled = pixels.round_label > 0
+    own["network_on_round_filter"] = _figures(np.where(labelled, pixels.disparity, 0.0), gt)
+    own["network_off_round_filter"] = _figures(np.where(labelled, 0.0, pixels.disparity), gt)
     ranked = _ranked_sources(pixels)
     equal = {}
     for name, density in (("sgbm", own["sgbm"]["density"]), ("round_filter", own["round_filter"]["density"])):

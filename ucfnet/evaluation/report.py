@@ -177,7 +177,8 @@ def pseudo_label_table(rows: Sequence[PseudoLabelRow]) -> Table:
 
 #: the label sources of ``label_sources.json`` in table order, and how each is printed
 LABEL_SOURCES = {"sgbm": "SGBM (LRC)", "u_area": "U_area", "u_pixel": "U_pixel", "round_filter": "round's filter",
-                 "network_on_round_filter": "the network on the filter's pixels"}
+                 "network_on_round_filter": "the network on the filter's pixels",
+                 "network_off_round_filter": "the network off the filter's pixels"}
 
 
 def label_sources_table(sources: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> Table:
@@ -205,7 +206,8 @@ def label_sources_table(sources: Mapping[str, Mapping[str, Mapping[str, Any]]]) 
         rows,
         "What each confidence signal of the round's predicting model would label. Own cut: SGBM's 1 px "
         "left-right check, U_area < 0.2 (the paper's), the round's configured filter, and the predicting "
-        "network's own disparity on the filter's pixels (what the labels add over the prediction). At equal density: "
+        "network's own disparity on the filter's pixels (what the labels add over the prediction) and on the "
+        "pixels it leaves out (the errors no label reaches). At equal density: "
         "each source keeps its surest pixels (SGBM ranked by its left-right discrepancy, never beyond its "
         "coverage; U_area and U_pixel by the network's uncertainty) until it labels as many pixels as SGBM's "
         "own cut, or as the round's filter. Pixels of pairs with ground truth, pooled per target.",
