@@ -344,8 +344,7 @@ def label_sources_table(sources: Sources) -> str:
                          cell(at_sgbm.get("u_area")), cell(at_sgbm.get("u_pixel")),
                          f"`{section.get('filter')}` t = {section.get('threshold')}: {cell(own.get('round_filter'))}",
                          cell(own.get("network_on_round_filter")), cell(own.get("network_off_round_filter")),
-                         cell(at_filter.get("sgbm")),
-                         cell(at_filter.get("u_area"))])
+                         cell(at_filter.get("sgbm")), cell(at_filter.get("u_area"))])
     return markdown_table(["round", "target", "SGBM (LRC ≤ 1 px)", "U_area at SGBM's density",
                    "U_pixel at SGBM's density", "the round's filter", "the network on the filter's pixels",
                    "the network off the filter's pixels",
