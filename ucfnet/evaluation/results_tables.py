@@ -347,8 +347,8 @@ def label_sources_table(sources: Sources) -> str:
                          cell(at_filter.get("sgbm")), cell(at_filter.get("u_area"))])
     return markdown_table(["round", "target", "SGBM (LRC ≤ 1 px)", "U_area at SGBM's density",
                    "U_pixel at SGBM's density", "the round's filter", "the network on the filter's pixels",
-                   "the network off the filter's pixels",
-                   "SGBM at the filter's density", "U_area at the filter's density"], rows)
+                   "the network off the filter's pixels", "SGBM at the filter's density",
+                   "U_area at the filter's density"], rows)
 
 
 def mono_table(sources: Sources) -> str:
