@@ -92,6 +92,22 @@ def test_a_resume_with_another_recipe_is_refused(start: Path) -> None:
         run_piece(start / "c", start, budget_s=1e9, config=_config(peak_lr=1.0), progress=False)
 
 
+def test_init_checkpoint_and_total_steps_start_a_new_campaign_and_another_start_is_refused(
+        start: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    from ucfnet.cli import main
+
+    monkeypatch.chdir(start)
+    save_checkpoint(start / "other.pt", stereo=UCFNet(max_disp=32, width=0.125))
+    assert main(["campaign", "--dir", "c", "--init-checkpoint", "init.pt", "--total-steps", "500", "--max-steps", "1",
+                 "--no-eval", "--threads", "1"]) == 0
+    recipe = json.loads((start / "c" / "config.json").read_text())
+    assert recipe["init_checkpoint"] == "init.pt" and recipe["total_steps"] == 500
+    assert main(["campaign", "--dir", "c", "--init-checkpoint", "other.pt", "--max-steps", "1", "--no-eval"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "another recipe" in err[0] and "c/config.json" in err[0]
+    assert torch.load(start / "c" / "state.pt", weights_only=True)["training"]["step"] == 1
+
+
 def test_the_exported_ema_is_a_plain_checkpoint_of_the_average(start: Path) -> None:
     run_piece(start / "c", start, budget_s=1e9, config=_config(), max_steps=3, progress=False)
     out = export_ema(start / "c", start / "ema.pt")

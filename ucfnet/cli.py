@@ -139,7 +139,14 @@ def _campaign(args: argparse.Namespace) -> None:
 
     from ucfnet.runtime.allocator import keep_freed_memory
     from ucfnet.runtime.devices import resolve_device
-    from ucfnet.training.campaign import export_ema, prepare_eval_data, read_config, run_piece, zero_shot_evaluator
+    from ucfnet.training.campaign import (
+        CampaignConfig,
+        export_ema,
+        prepare_eval_data,
+        read_config,
+        run_piece,
+        zero_shot_evaluator,
+    )
 
     keep_freed_memory()  # as every stage does: no page faults re-zeroing each step's volumes
     if args.threads:
@@ -157,13 +164,18 @@ def _campaign(args: argparse.Namespace) -> None:
               f" params.yaml's pretrain.init_checkpoint points at it; `ucfnet results` regenerates its card")
         return
     config = read_config(args.dir) if (args.dir / "config.json").is_file() else None
+    recipe = {key: value for key, value in (("init_checkpoint", args.init_checkpoint and str(args.init_checkpoint)),
+                                            ("total_steps", args.total_steps)) if value is not None}
+    if recipe:  # a new campaign's recipe (a resume with another one is refused)
+        config = dataclasses.replace(config or CampaignConfig(), **recipe)
     eval_sets = config.eval_sets if config is not None else None
     evaluator = None
     if not args.no_eval:
         sets = prepare_eval_data(args.data_root, eval_sets)
         evaluator = zero_shot_evaluator(sets, args.data_root, device)
     state = run_piece(args.dir, Path("."), budget_s=args.hours * 3600, checkpoint_s=args.checkpoint_minutes * 60,
-                      device=device, evaluator=evaluator, max_steps=args.max_steps, workers=args.workers)
+                      device=device, evaluator=evaluator, max_steps=args.max_steps, workers=args.workers,
+                      config=config)
     print(f"campaign {args.dir}: step {state.step}, piece {state.pieces}, {state.wall_s / 3600:.2f} h in all")
 
 
@@ -456,6 +468,12 @@ def build_parser() -> argparse.ArgumentParser:
     student.set_defaults(run=_student)
     campaign = sub.add_parser("campaign", help="resume the pre-training campaign from weights/campaign/ for one piece")
     campaign.add_argument("--dir", type=Path, default=Path("weights/campaign"), help="the campaign's folder")
+    campaign.add_argument("--init-checkpoint", type=Path, default=None,
+                          help="start a new campaign in --dir from this checkpoint's network (the default recipe"
+                               " otherwise; e.g. a narrower student's, docs/teacher.md)")
+    campaign.add_argument("--total-steps", type=_positive_int, default=None,
+                          help="a new campaign's schedule length in steps, fixed when it starts"
+                               " (default: the default recipe's)")
     campaign.add_argument("--hours", type=float, default=2.4, help="the piece's length (default: 2.4)")
     campaign.add_argument("--checkpoint-minutes", type=float, default=20.0,
                           help="state, log line and zero-shot metrics this often (default: 20)")
