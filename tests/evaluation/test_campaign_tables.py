@@ -19,13 +19,27 @@ def test_the_curve_keeps_the_first_and_last_checkpoint_and_at_most_sixteen_rows(
     log = [_line(step, 30.0 - step / 100) for step in range(0, 1000, 10)]
     rows = thinned(log)
     assert len(rows) == 16 and rows[0] is log[0] and rows[-1] is log[-1]
-    table = campaign_curve_table(log)
+    table = campaign_curve_table(log, "weights/campaign/log.jsonl")
     assert "| 990 | 0.55 | 10 |" in table and "20.10 %" in table and "990 steps in 10 piece(s)" in table
     assert "| — |" in table  # the holdout was not logged: a dash, not a made-up figure
 
 
-def test_no_log_is_said_so() -> None:
-    assert campaign_curve_table(None).startswith("No `weights/campaign/log.jsonl`")
+def test_no_log_is_said_so_naming_the_campaign() -> None:
+    assert campaign_curve_table(None, "weights/campaign/log.jsonl").startswith("No `weights/campaign/log.jsonl`")
+    assert campaign_curve_table([], "weights/campaign-w0.125/log.jsonl").startswith(
+        "No `weights/campaign-w0.125/log.jsonl`")
+
+
+def test_the_students_campaign_has_its_own_curve_in_docs_teacher_md() -> None:
+    from ucfnet.evaluation.results_tables import STUDENT_CAMPAIGN_LOG, Sources, render_document
+
+    sources = Sources.load(ROOT)
+    block = ("<!-- generated:student-campaign-curve by `ucfnet results`: do not edit -->\n"
+             "<!-- /generated:student-campaign-curve -->")
+    student = [_line(step, 40.0 - step / 10) for step in (0, 50)]
+    rendered = render_document(block, Sources(**{**sources.__dict__, "student_campaign": student}))
+    assert "| 50 | 0.03 | 1 |" in rendered and "35.00 %" in rendered and "50 steps in 1 piece(s)" in rendered
+    assert STUDENT_CAMPAIGN_LOG in (ROOT / "docs/teacher.md").read_text()
 
 
 def test_the_committed_profile_gives_every_phase_of_every_setting() -> None:

@@ -1,9 +1,10 @@
 """The generated tables of the pre-training campaign and of the training-step profile.
 
 ``release_table`` is the model card's release: ``weights/release.json``, written by
-``ucfnet campaign --release``. ``campaign_curve_table`` is the model card's learning curve: the
-EMA's zero-shot metrics at every checkpoint of ``weights/campaign/log.jsonl`` (thinned to at
-most :data:`CURVE_ROWS` rows, first and last always kept). ``train_profile_table`` is
+``ucfnet campaign --release``. ``campaign_curve_table`` is a campaign's learning curve: the
+EMA's zero-shot metrics at every checkpoint of its ``log.jsonl`` (thinned to at most
+:data:`CURVE_ROWS` rows, first and last always kept): the model card's, and the narrower
+student's in ``docs/teacher.md``. ``train_profile_table`` is
 ``benchmarks/train_profile.py``'s JSON.
 """
 
@@ -40,10 +41,11 @@ def _figure(line: Mapping[str, Any], dataset: str, metric: str) -> str:
     return f"{value:.2f} px" if metric == "epe" else f"{value:.2f} %"
 
 
-def campaign_curve_table(log: Sequence[Mapping[str, Any]] | None) -> str:
-    """The campaign's learning curve: step, hours, piece, loss and the EMA's zero-shot metrics."""
+def campaign_curve_table(log: Sequence[Mapping[str, Any]] | None, path: str) -> str:
+    """A campaign's learning curve (its log at ``path``): step, hours, piece, loss and the EMA's
+    zero-shot metrics."""
     if not log:
-        return "No `weights/campaign/log.jsonl` committed yet."
+        return f"No `{path}` committed yet."
     rows = [[str(line["step"]), f"{line['wall_s'] / 3600:.2f}", str(line["piece"]),
              "—" if line.get("loss") is None else f"{line['loss']:.3f}",
              *(_figure(line, dataset, metric) for dataset, metric, _ in CURVE_COLUMNS)]

@@ -35,7 +35,8 @@ from ucfnet.headline import headline_metric
 from ucfnet.mono.kinds import MONO_KINDS
 
 #: the documents whose generated blocks ``ucfnet results`` keeps, relative to the project root
-DOCUMENTS = ("README.md", "docs/results.md", "weights/README.md", "docs/own-camera.md", "docs/training.md")
+DOCUMENTS = ("README.md", "docs/results.md", "weights/README.md", "docs/own-camera.md", "docs/training.md",
+             "docs/teacher.md")
 #: the committed files the blocks are made from, relative to the project root
 SOURCES = {
     "evaluate": "metrics/evaluate.json",
@@ -53,6 +54,8 @@ OPTIONAL_SOURCES = frozenset({"seeds", "camera", "release"})
 WEIGHTS_METRICS = "weights/metrics"
 #: the pre-training campaign's log (one JSON line a checkpoint) and the training-step profile
 CAMPAIGN_LOG = "weights/campaign/log.jsonl"
+#: the narrower student's campaign (width 0.125, docs/teacher.md)
+STUDENT_CAMPAIGN_LOG = "weights/campaign-w0.125/log.jsonl"
 TRAIN_PROFILE = "benchmarks/results/train_profile.json"
 #: each round's label sources (the ``label_sources@rK`` stages' ``label_sources.json``), by round folder
 LABEL_SOURCES = "metrics/rounds/*/label_sources.json"
@@ -86,6 +89,7 @@ class Sources:
     camera: Mapping[str, Any] | None = None
     release: Mapping[str, Any] | None = None
     campaign: Sequence[Mapping[str, Any]] | None = None
+    student_campaign: Sequence[Mapping[str, Any]] | None = None
     train_profile: Mapping[str, Any] | None = None
 
     @classmethod
@@ -96,8 +100,9 @@ class Sources:
         folder = root / WEIGHTS_METRICS
         loaded["weights"] = {path.stem: _read(path) for path in sorted(folder.glob("*.json"))} or None
         loaded["label_sources"] = {path.parent.name: _read(path) for path in sorted(root.glob(LABEL_SOURCES))} or None
-        log = root / CAMPAIGN_LOG
-        loaded["campaign"] = _read_lines(log) if log.exists() else None
+        for key, path in (("campaign", CAMPAIGN_LOG), ("student_campaign", STUDENT_CAMPAIGN_LOG)):
+            log = root / path
+            loaded[key] = _read_lines(log) if log.exists() else None
         loaded["train_profile"] = _read(root / TRAIN_PROFILE, optional=True)
         return cls(**loaded)
 
@@ -434,7 +439,8 @@ BLOCKS: dict[str, Callable[[Sources], str]] = {
     "default-label-sources": label_sources_table,
     "weights-metrics": weights_table,
     "camera-walkthrough": camera_table,
-    "campaign-curve": lambda sources: campaign_curve_table(sources.campaign),
+    "campaign-curve": lambda sources: campaign_curve_table(sources.campaign, CAMPAIGN_LOG),
+    "student-campaign-curve": lambda sources: campaign_curve_table(sources.student_campaign, STUDENT_CAMPAIGN_LOG),
     "release": lambda sources: release_table(sources.release),
     "train-profile": lambda sources: train_profile_table(sources.train_profile),
 }
