@@ -17,6 +17,7 @@ stages:
       - ucfnet/models/__init__.py
       - ucfnet/models/ops/__init__.py
       - ucfnet/models/ops/switch.py
+      - ucfnet/onednn.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
@@ -59,6 +60,7 @@ stages:
       - ucfnet/models/__init__.py
       - ucfnet/models/ops/__init__.py
       - ucfnet/models/ops/switch.py
+      - ucfnet/onednn.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
@@ -105,6 +107,7 @@ stages:
       - ucfnet/models/__init__.py
       - ucfnet/models/ops/__init__.py
       - ucfnet/models/ops/switch.py
+      - ucfnet/onednn.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
@@ -152,6 +155,7 @@ stages:
       - ucfnet/models/__init__.py
       - ucfnet/models/ops/__init__.py
       - ucfnet/models/ops/switch.py
+      - ucfnet/onednn.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
@@ -233,6 +237,7 @@ stages:
       - ucfnet/models/stereo/network.py
       - ucfnet/models/stereo/refinement.py
       - ucfnet/models/stereo/uncertainty.py
+      - ucfnet/onednn.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/datasets.py
@@ -330,6 +335,7 @@ stages:
       - ucfnet/models/stereo/network.py
       - ucfnet/models/stereo/refinement.py
       - ucfnet/models/stereo/uncertainty.py
+      - ucfnet/onednn.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/datasets.py
@@ -424,6 +430,7 @@ stages:
         - ucfnet/models/stereo/network.py
         - ucfnet/models/stereo/refinement.py
         - ucfnet/models/stereo/uncertainty.py
+        - ucfnet/onednn.py
         - ucfnet/pseudo_labels/__init__.py
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/ledger.py
@@ -489,6 +496,7 @@ stages:
         - ucfnet/models/__init__.py
         - ucfnet/models/ops/__init__.py
         - ucfnet/models/ops/switch.py
+        - ucfnet/onednn.py
         - ucfnet/pseudo_labels/__init__.py
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/store.py
@@ -554,6 +562,7 @@ stages:
         - ucfnet/models/__init__.py
         - ucfnet/models/ops/__init__.py
         - ucfnet/models/ops/switch.py
+        - ucfnet/onednn.py
         - ucfnet/pseudo_labels/__init__.py
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/store.py
@@ -639,6 +648,7 @@ stages:
         - ucfnet/models/stereo/network.py
         - ucfnet/models/stereo/refinement.py
         - ucfnet/models/stereo/uncertainty.py
+        - ucfnet/onednn.py
         - ucfnet/pseudo_labels/__init__.py
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/store.py
@@ -730,6 +740,7 @@ stages:
       - ucfnet/models/__init__.py
       - ucfnet/models/ops/__init__.py
       - ucfnet/models/ops/switch.py
+      - ucfnet/onednn.py
       - ucfnet/pseudo_labels/__init__.py
       - ucfnet/pseudo_labels/filters.py
       - ucfnet/pseudo_labels/ledger.py
@@ -823,6 +834,7 @@ stages:
       - ucfnet/mono/depth.py
       - ucfnet/mono/experiment.py
       - ucfnet/mono/kinds.py
+      - ucfnet/onednn.py
       - ucfnet/pseudo_labels/__init__.py
       - ucfnet/pseudo_labels/filters.py
       - ucfnet/pseudo_labels/teacher_maps.py
@@ -925,6 +937,7 @@ stages:
       - ucfnet/models/stereo/network.py
       - ucfnet/models/stereo/refinement.py
       - ucfnet/models/stereo/uncertainty.py
+      - ucfnet/onednn.py
       - ucfnet/pseudo_labels/__init__.py
       - ucfnet/pseudo_labels/filters.py
       - ucfnet/pseudo_labels/ledger.py

@@ -128,7 +128,9 @@ def test_runtime_imports_no_network_loss_or_dataset() -> None:
     heavy = [m for m in loaded if m.startswith(("ucfnet.models", "ucfnet.training", "ucfnet.losses", "ucfnet.data"))
              and m not in switch]
     assert not heavy, f"ucfnet.runtime.stage pulls in {heavy}"
-    assert len(loaded) <= 17  # 17: ucfnet.spec_options, which params validation checks the specs with (stdlib only)
+    # 18: ucfnet.spec_options, which params validation checks the specs with, and ucfnet.onednn, which the
+    # package sets on import (both stdlib only)
+    assert len(loaded) <= 18
 
 
 def test_training_curves_are_persistent_outputs() -> None:
