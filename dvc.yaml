@@ -9,6 +9,7 @@ stages:
       - stages/validate.py
       - ucfnet/__init__.py
       - ucfnet/config.py
+      - ucfnet/cpu_isa.py
       - ucfnet/errors.py
       - ucfnet/io/__init__.py
       - ucfnet/io/atomic.py
@@ -17,7 +18,6 @@ stages:
       - ucfnet/models/__init__.py
       - ucfnet/models/ops/__init__.py
       - ucfnet/models/ops/switch.py
-      - ucfnet/onednn.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
@@ -42,6 +42,7 @@ stages:
       - stages/prepare.py
       - ucfnet/__init__.py
       - ucfnet/config.py
+      - ucfnet/cpu_isa.py
       - ucfnet/data/__init__.py
       - ucfnet/data/formats.py
       - ucfnet/data/manifest.py
@@ -60,7 +61,6 @@ stages:
       - ucfnet/models/__init__.py
       - ucfnet/models/ops/__init__.py
       - ucfnet/models/ops/switch.py
-      - ucfnet/onednn.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
@@ -86,6 +86,7 @@ stages:
       - stages/manifests.py
       - ucfnet/__init__.py
       - ucfnet/config.py
+      - ucfnet/cpu_isa.py
       - ucfnet/data/__init__.py
       - ucfnet/data/classical_stereo.py
       - ucfnet/data/formats.py
@@ -107,7 +108,6 @@ stages:
       - ucfnet/models/__init__.py
       - ucfnet/models/ops/__init__.py
       - ucfnet/models/ops/switch.py
-      - ucfnet/onednn.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
@@ -134,6 +134,7 @@ stages:
       - stages/manifests.py
       - ucfnet/__init__.py
       - ucfnet/config.py
+      - ucfnet/cpu_isa.py
       - ucfnet/data/__init__.py
       - ucfnet/data/classical_stereo.py
       - ucfnet/data/formats.py
@@ -155,7 +156,6 @@ stages:
       - ucfnet/models/__init__.py
       - ucfnet/models/ops/__init__.py
       - ucfnet/models/ops/switch.py
-      - ucfnet/onednn.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/devices.py
@@ -187,6 +187,7 @@ stages:
       - stages/pretrain.py
       - ucfnet/__init__.py
       - ucfnet/config.py
+      - ucfnet/cpu_isa.py
       - ucfnet/data/__init__.py
       - ucfnet/data/augment.py
       - ucfnet/data/campaign_augment.py
@@ -237,7 +238,6 @@ stages:
       - ucfnet/models/stereo/network.py
       - ucfnet/models/stereo/refinement.py
       - ucfnet/models/stereo/uncertainty.py
-      - ucfnet/onednn.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/datasets.py
@@ -291,6 +291,7 @@ stages:
       - stages/area_net.py
       - ucfnet/__init__.py
       - ucfnet/config.py
+      - ucfnet/cpu_isa.py
       - ucfnet/data/__init__.py
       - ucfnet/data/augment.py
       - ucfnet/data/campaign_augment.py
@@ -335,7 +336,6 @@ stages:
       - ucfnet/models/stereo/network.py
       - ucfnet/models/stereo/refinement.py
       - ucfnet/models/stereo/uncertainty.py
-      - ucfnet/onednn.py
       - ucfnet/runtime/__init__.py
       - ucfnet/runtime/allocator.py
       - ucfnet/runtime/datasets.py
@@ -387,6 +387,7 @@ stages:
         - ucfnet/__init__.py
         - ucfnet/colorize.py
         - ucfnet/config.py
+        - ucfnet/cpu_isa.py
         - ucfnet/data/__init__.py
         - ucfnet/data/classical_stereo.py
         - ucfnet/data/formats.py
@@ -430,7 +431,6 @@ stages:
         - ucfnet/models/stereo/network.py
         - ucfnet/models/stereo/refinement.py
         - ucfnet/models/stereo/uncertainty.py
-        - ucfnet/onednn.py
         - ucfnet/pseudo_labels/__init__.py
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/ledger.py
@@ -474,6 +474,7 @@ stages:
         - stages/filter.py
         - ucfnet/__init__.py
         - ucfnet/config.py
+        - ucfnet/cpu_isa.py
         - ucfnet/data/__init__.py
         - ucfnet/data/classical_stereo.py
         - ucfnet/data/formats.py
@@ -496,7 +497,6 @@ stages:
         - ucfnet/models/__init__.py
         - ucfnet/models/ops/__init__.py
         - ucfnet/models/ops/switch.py
-        - ucfnet/onednn.py
         - ucfnet/pseudo_labels/__init__.py
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/store.py
@@ -541,6 +541,7 @@ stages:
         - stages/label_sources.py
         - ucfnet/__init__.py
         - ucfnet/config.py
+        - ucfnet/cpu_isa.py
         - ucfnet/data/__init__.py
         - ucfnet/data/classical_stereo.py
         - ucfnet/data/formats.py
@@ -562,7 +563,6 @@ stages:
         - ucfnet/models/__init__.py
         - ucfnet/models/ops/__init__.py
         - ucfnet/models/ops/switch.py
-        - ucfnet/onednn.py
         - ucfnet/pseudo_labels/__init__.py
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/store.py
@@ -600,6 +600,7 @@ stages:
         - stages/adapt.py
         - ucfnet/__init__.py
         - ucfnet/config.py
+        - ucfnet/cpu_isa.py
         - ucfnet/data/__init__.py
         - ucfnet/data/augment.py
         - ucfnet/data/campaign_augment.py
@@ -648,7 +649,6 @@ stages:
         - ucfnet/models/stereo/network.py
         - ucfnet/models/stereo/refinement.py
         - ucfnet/models/stereo/uncertainty.py
-        - ucfnet/onednn.py
         - ucfnet/pseudo_labels/__init__.py
         - ucfnet/pseudo_labels/filters.py
         - ucfnet/pseudo_labels/store.py
@@ -721,6 +721,7 @@ stages:
       - stages/iterate.py
       - ucfnet/__init__.py
       - ucfnet/config.py
+      - ucfnet/cpu_isa.py
       - ucfnet/data/__init__.py
       - ucfnet/data/classical_stereo.py
       - ucfnet/data/formats.py
@@ -740,7 +741,6 @@ stages:
       - ucfnet/models/__init__.py
       - ucfnet/models/ops/__init__.py
       - ucfnet/models/ops/switch.py
-      - ucfnet/onednn.py
       - ucfnet/pseudo_labels/__init__.py
       - ucfnet/pseudo_labels/filters.py
       - ucfnet/pseudo_labels/ledger.py
@@ -780,6 +780,7 @@ stages:
       - ucfnet/__init__.py
       - ucfnet/colorize.py
       - ucfnet/config.py
+      - ucfnet/cpu_isa.py
       - ucfnet/data/__init__.py
       - ucfnet/data/augment.py
       - ucfnet/data/campaign_augment.py
@@ -834,7 +835,6 @@ stages:
       - ucfnet/mono/depth.py
       - ucfnet/mono/experiment.py
       - ucfnet/mono/kinds.py
-      - ucfnet/onednn.py
       - ucfnet/pseudo_labels/__init__.py
       - ucfnet/pseudo_labels/filters.py
       - ucfnet/pseudo_labels/teacher_maps.py
@@ -884,6 +884,7 @@ stages:
       - ucfnet/__init__.py
       - ucfnet/colorize.py
       - ucfnet/config.py
+      - ucfnet/cpu_isa.py
       - ucfnet/data/__init__.py
       - ucfnet/data/classical_stereo.py
       - ucfnet/data/formats.py
@@ -937,7 +938,6 @@ stages:
       - ucfnet/models/stereo/network.py
       - ucfnet/models/stereo/refinement.py
       - ucfnet/models/stereo/uncertainty.py
-      - ucfnet/onednn.py
       - ucfnet/pseudo_labels/__init__.py
       - ucfnet/pseudo_labels/filters.py
       - ucfnet/pseudo_labels/ledger.py

@@ -1,7 +1,7 @@
 """UCFNet: uncertainty-based cascade and fused cost volumes, and uncertainty-based pseudo-labels."""
 
-from ucfnet.onednn import cap_onednn_isa
+from ucfnet.cpu_isa import cap_cpu_isa
 
 __version__ = "0.1.0"
 
-cap_onednn_isa()  # before any convolution runs: oneDNN's AVX-512 kernels crash at some shapes (ucfnet/onednn.py)
+cap_cpu_isa()  # before any kernel runs: AVX2 on an AVX-512 CPU (a oneDNN crash, the committed files' bits)

@@ -128,7 +128,7 @@ def test_runtime_imports_no_network_loss_or_dataset() -> None:
     heavy = [m for m in loaded if m.startswith(("ucfnet.models", "ucfnet.training", "ucfnet.losses", "ucfnet.data"))
              and m not in switch]
     assert not heavy, f"ucfnet.runtime.stage pulls in {heavy}"
-    # 18: ucfnet.spec_options, which params validation checks the specs with, and ucfnet.onednn, which the
+    # 18: ucfnet.spec_options, which params validation checks the specs with, and ucfnet.cpu_isa, which the
     # package sets on import (both stdlib only)
     assert len(loaded) <= 18
 
