@@ -519,6 +519,7 @@ stages:
       params:
         - rounds.${key}.filter
         - rounds.${key}.threshold
+        - rounds.${key}.density
         - rounds.${key}.teacher
         - rounds.${key}.predict_model
         - common.max_pixels

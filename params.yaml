@@ -93,6 +93,8 @@ rounds:
     threshold: 0.2        # check and agrees with the network within 1 px: UCFNet's area uncertainty with the
                           # classical proxy (paper: area alone, U_area < 0.2 — params/paper.yaml; the SGBM-only
                           # rounds side by side: docs/results.md)
+    density: null         # pixel/area only: the threshold that labels this share of the pixels instead of t
+                          # (label sources side by side at equal density; not the paper)
     epochs: 7             # trunk, refinement frozen (paper 50 at lr 1e-3); 7 with the source crops below is
                           # the steps of 14 without them
     lr: 0.0001            # paper 1e-3; from the campaign's release 5e-4 made every target but the motorcycle
@@ -125,6 +127,7 @@ rounds:
                                          # reading (the pre-trained model again, params/paper.yaml): docs/results.md
     filter: sgbm_area     # as round 1, now from round 1's model: its own U_area and its agreement with SGBM
     threshold: 0.2        # choose the labels, so they differ from round 1's and come from the better model
+    density: null
     epochs: 6             # with the source crops: the steps of 12 without them
     lr: 0.0001            # a gentle second pass from round 1's model (5e-4 undid round 1's gain here:
                           # docs/results.md)

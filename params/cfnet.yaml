@@ -86,6 +86,7 @@ rounds:
     init_model: runs/area_net/model.pt
     filter: area          # area (U_area < t, paper best 0.2) or pixel (sqrt(U_pixel) < t, paper best 0.9)
     threshold: 0.2
+    density: null
     epochs: 50
     lr: 0.001
     refine_epochs: 50
@@ -112,6 +113,7 @@ rounds:
     init_model: runs/area_net/model.pt   # the pre-trained model, fine-tuned again (paper §4, iteration number)
     filter: area
     threshold: 0.2
+    density: null
     epochs: 50
     lr: 0.001
     refine_epochs: 50

@@ -84,6 +84,7 @@ rounds:
     init_model: runs/area_net/model.pt
     filter: area          # area (U_area < t, paper best 0.2) or pixel (sqrt(U_pixel) < t, paper best 0.9)
     threshold: 0.2
+    density: null         # the paper's cut is its threshold (a density instead: not the paper)
     epochs: 50
     lr: 0.001
     refine_epochs: 50
@@ -110,6 +111,7 @@ rounds:
     init_model: runs/area_net/model.pt   # the pre-trained model, fine-tuned again (paper §4, iteration number)
     filter: area
     threshold: 0.2
+    density: null
     epochs: 50
     lr: 0.001
     refine_epochs: 50

@@ -22,7 +22,7 @@ def main() -> None:
         round_dir(round_name) / "predictions", pairs, round_dir(round_name) / "labels",
         method=round_params.filter, threshold=round_params.threshold, round_name=round_name,
         model_checksum=file_checksum(round_params.predict_model), params_hash=params_hash(round_params),
-        sgbm=ctx.params.sgbm, teacher=round_params.teacher,
+        sgbm=ctx.params.sgbm, teacher=round_params.teacher, density=round_params.density,
     )
     dataset_of = {pair.pair_id: pair.dataset for pair in pairs}
     summary = {}
@@ -34,6 +34,7 @@ def main() -> None:
             "overlap": float(group["overlap"].mean()),
             "usable_labels": int(group["usable"].sum()),
             "n_pairs": len(group),
+            **({} if round_params.density is None else {"threshold": float(group["threshold"].iloc[0])}),
         }
     write_json(METRICS / "rounds" / round_name / "labels.json", summary)
 

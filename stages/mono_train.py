@@ -42,7 +42,7 @@ log = logging.getLogger("ucfnet.stages.mono_train")
 def main() -> None:
     ctx = start_stage("mono_train", trains=True)
     params, mono_params = ctx.params, ctx.params.mono
-    method, threshold = mono_params.label_source(params.rounds[params.final_round])
+    method, threshold, density = mono_params.label_source(params.rounds[params.final_round])
     pairs = dataset_pairs(mono_params.dataset)
     train_pairs = [pair for pair in pairs if pair.split != "test"]
     test_pairs = [pair for pair in pairs if pair.split == "test"]
@@ -52,7 +52,7 @@ def main() -> None:
     labelled = pairs if mono_params.transductive else train_pairs
     labels = write_supervision_sets(
         load_checkpoint(FINAL_MODEL, ctx.device), labelled, out_dir / "supervision",
-        method=method, threshold=threshold, device=ctx.device, sgbm=params.sgbm,
+        method=method, threshold=threshold, device=ctx.device, sgbm=params.sgbm, density=density,
     )
     focal_baseline = focal_baseline_metres(pairs)
     plan = supervision_plan(train_pairs, labels, compare=mono_params.compare,

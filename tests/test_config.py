@@ -164,9 +164,9 @@ def test_paper_schedule_halves_the_lr_of_the_area_net_only() -> None:
 def test_mono_labels_default_to_the_final_round_and_take_a_filter_with_its_threshold(default_params: dict) -> None:
     params = parse_params(default_params)
     final = params.rounds[params.final_round]
-    assert params.mono.label_source(final) == (final.filter, final.threshold)
+    assert params.mono.label_source(final) == (final.filter, final.threshold, None)
     data = _mutated(_mutated(default_params, "mono.filter", "sgbm_area"), "mono.threshold", 0.2)
-    assert parse_params(data).mono.label_source(final) == ("sgbm_area", 0.2)
+    assert parse_params(data).mono.label_source(final) == ("sgbm_area", 0.2, None)
     with pytest.raises(ConfigError, match="go together"):
         parse_params(_mutated(default_params, "mono.filter", "area"))
     with pytest.raises(ConfigError, match="go together"):
@@ -175,6 +175,18 @@ def test_mono_labels_default_to_the_final_round_and_take_a_filter_with_its_thres
         parse_params(_mutated(data, "mono.threshold", 1.5))
     with pytest.raises(ConfigError, match=r"mono\.filter"):
         parse_params(_mutated(data, "mono.filter", "median"))
+
+
+def test_a_rounds_density_takes_a_share_for_the_pixel_or_area_filter_and_mono_follows_it(
+        default_params: dict) -> None:
+    name = parse_params(default_params).final_round
+    data = _mutated(_mutated(default_params, f"rounds.{name}.filter", "pixel"), f"rounds.{name}.density", 0.85)
+    params = parse_params(data)
+    assert params.mono.label_source(params.rounds[name])[::2] == ("pixel", 0.85)
+    with pytest.raises(ConfigError, match="not of 'sgbm_area'"):
+        parse_params(_mutated(default_params, f"rounds.{name}.density", 0.85))
+    with pytest.raises(ConfigError, match="density"):
+        parse_params(_mutated(data, f"rounds.{name}.density", 1.0))
 
 
 def test_the_sigma_read_outs_params_accept_are_the_networks() -> None:

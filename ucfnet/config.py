@@ -199,6 +199,8 @@ class AreaNetParams(Section):
 #: teacher's precomputed maps (``rounds.rK.teacher``)
 Filter = Literal["pixel", "area", "sgbm", "sgbm_area", "teacher"]
 FILTERS: tuple[str, ...] = get_args(Filter)
+#: the filters whose threshold ``rounds.rK.density`` may choose: one uncertainty map of the network's own
+DENSITY_FILTERS = ("pixel", "area")
 #: how an epoch's crops are spread over the pairs (ucfnet.data.sampling)
 Sampling = Literal["pair", "pixels", "dataset"]
 SAMPLINGS: tuple[str, ...] = get_args(Sampling)
@@ -239,6 +241,9 @@ class RoundParams(Section):
     init_model: str  # the weights this round's training starts from (paper: the pre-trained model)
     filter: Filter = "area"
     threshold: PositiveFloat = 0.2
+    # pixel or area only: the threshold is instead the one that labels this share of the round's pixels
+    # (the quantile of σ or U_area pooled over its pairs): label sources compared at equal density (not the paper)
+    density: Annotated[float, Field(gt=0, lt=1)] | None = None
     epochs: NonNegativeInt = 50
     lr: PositiveFloat = 1e-3
     refine_epochs: NonNegativeInt = 50
@@ -260,6 +265,9 @@ class RoundParams(Section):
     @model_validator(mode="after")
     def _threshold_range(self) -> RoundParams:
         _check_threshold(self.filter, self.threshold)
+        if self.density is not None and self.filter not in DENSITY_FILTERS:
+            raise ValueError(f"density chooses the threshold of filter {' or '.join(DENSITY_FILTERS)}"
+                             f" (one uncertainty map), not of {self.filter!r}")
         if self.filter == "teacher" and self.teacher.area and not self.threshold < 1:
             raise ValueError(f"teacher.area cuts U_area at the round's threshold, which must lie in (0, 1)"
                              f" (got {self.threshold})")
@@ -296,11 +304,12 @@ class MonoParams(Section):
             _check_threshold(self.filter, self.threshold)
         return self
 
-    def label_source(self, final_round: RoundParams) -> tuple[str, float]:
-        """(filter, threshold) of the pseudo-labels mono trains on."""
+    def label_source(self, final_round: RoundParams) -> tuple[str, float, float | None]:
+        """(filter, threshold, density) of the pseudo-labels mono trains on: the final round's rule, its
+        density too (then the threshold is the one that labels that share of the mono pairs' pixels)."""
         if self.filter is None:
-            return final_round.filter, final_round.threshold
-        return self.filter, self.threshold
+            return final_round.filter, final_round.threshold, final_round.density
+        return self.filter, self.threshold, None
 
 
 class SgbmParams(Section):

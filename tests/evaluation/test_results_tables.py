@@ -127,6 +127,9 @@ def test_a_variant_of_another_start_says_so_in_the_comparison():
     assert variant_name(payload, "old", "weights/new.pt") == (
         "r1 `sgbm` t = 1.0, from `weights/old.pt`, not the default's start")
     assert variant_name(payload, "new", "weights/new.pt") == "r1 `sgbm` t = 1.0"
+    dense = {"variant": "dense", "params": {"rounds.r1.filter": "pixel", "rounds.r1.threshold": 0.9,
+                                            "rounds.r1.density": 0.848, "rounds.r1.init_model": "a"}}
+    assert variant_name({"experiments": [dense]}, "dense") == "r1 `pixel` at density 0.848"
 
 
 def test_a_variant_names_the_schedule_settings_it_does_not_share_with_the_default():

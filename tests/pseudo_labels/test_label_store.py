@@ -20,7 +20,7 @@ from ucfnet.errors import ConfigError, InputFileError
 from ucfnet.inference.predictor import predict_pairs
 from ucfnet.inference.store import Prediction
 from ucfnet.io.checkpoints import Checkpoint
-from ucfnet.pseudo_labels.filters import filter_mask, label_from_prediction, label_quality
+from ucfnet.pseudo_labels.filters import density_threshold, filter_mask, label_from_prediction, label_quality
 from ucfnet.pseudo_labels.store import (
     KITTI_MAX_DISPARITY,
     LABEL_SCHEMA,
@@ -206,3 +206,30 @@ def test_read_label_table_validates_the_schema(tmp_path):
         read_label_table(bad)
     with pytest.raises(InputFileError, match="not found"):
         read_label_table(tmp_path / "nothing.parquet")
+
+
+def test_a_density_chooses_the_threshold_that_labels_that_share_of_the_pooled_pixels(tmp_path):
+    predictions, pairs, _ = _store(tmp_path)
+    n_pixels = len(pairs) * H * W  # 72: σ 0.4 on 42 pixels, 1.6 on 6, about 1.8 on the tunnel's 24
+    exact = write_round_labels(predictions, pairs, tmp_path / "exact", method="pixel", threshold=0.9, round_name="r1",
+                               model_checksum="abc123", params_hash="p456", density=42 / n_pixels)
+    assert exact["n_labelled"].sum() == 42 and (exact["threshold"] == exact["threshold"].iloc[0]).all()
+    assert 0.39 < exact["threshold"].iloc[0] < 0.41  # just above the σ of 0.4 (as the PNG carries it)
+    tied = write_round_labels(predictions, pairs, tmp_path / "tied", method="pixel", threshold=0.9, round_name="r1",
+                              model_checksum="abc123", params_hash="p456", density=43 / n_pixels)
+    assert tied["n_labelled"].sum() == 48  # the 43rd pixel ties with five more: ties only add labels
+    with pytest.raises(ConfigError, match="not of 'sgbm'"):
+        write_round_labels(predictions, pairs, tmp_path / "sgbm", method="sgbm", threshold=1.0, round_name="r1",
+                           model_checksum="abc123", params_hash="p456", density=0.5)
+    assert not (tmp_path / "sgbm").exists()
+
+
+def test_a_density_beyond_the_valid_pixels_is_one_clear_error():
+    disparity = np.array([[1.0, 2.0, 0.0, 4.0]], dtype=np.float32)  # the 0 is no prediction
+    uncertainty = np.array([[0.3, np.nan, 0.1, 0.2]], dtype=np.float32)  # the NaN is no uncertainty
+    assert density_threshold([(disparity, uncertainty)], 0.5) == pytest.approx(0.3, abs=1e-6)
+    assert density_threshold([(disparity, uncertainty)], 0.25) == np.nextafter(np.float32(0.2), np.float32(1))
+    with pytest.raises(ConfigError, match=r"density 0\.75 needs 3 of 4 pixels, but only 2"):
+        density_threshold([(disparity, uncertainty)], 0.75)
+    strided = density_threshold([(np.ones(8, np.float32), np.arange(8, dtype=np.float32))], 0.5, stride=2)
+    assert strided == np.nextafter(np.float32(2), np.float32(9))  # pixels 0, 2, 4, 6: two of the four

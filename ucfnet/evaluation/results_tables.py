@@ -285,8 +285,9 @@ def variant_name(payload: Mapping[str, Any], variant: str, default_start: str | 
         return params.get(f"rounds.{name}.{key}")
 
     def rule(name: str) -> str:
-        threshold = of(name, "threshold")
-        return f"{name} `{of(name, 'filter')}`" + ("" if threshold is None else f" t = {threshold}")
+        threshold, density = of(name, "threshold"), of(name, "density")
+        cut = "" if threshold is None else f" t = {threshold}"
+        return f"{name} `{of(name, 'filter')}`" + (cut if density is None else f" at density {density}")
 
     parts = [rule(name) for name in rounds]
     later = [name for name in rounds[1:] if of(name, "init_model") == of(rounds[0], "init_model")]

@@ -42,7 +42,7 @@ from ucfnet.io.atomic import atomic_directory
 from ucfnet.io.checkpoints import Checkpoint
 from ucfnet.mono.depth import EigenMetricsAccumulator, disparity_to_depth
 from ucfnet.mono.kinds import SUPERVISIONS, TRANSDUCTIVE
-from ucfnet.pseudo_labels.filters import label_from_prediction, sgbm_for
+from ucfnet.pseudo_labels.filters import density_threshold, filter_uncertainty, label_from_prediction, sgbm_for
 
 PathLike = str | os.PathLike[str]
 
@@ -74,20 +74,26 @@ def write_supervision_sets(
     threshold: float,
     device: torch.device,
     sgbm: SgbmParams | None = None,
+    density: float | None = None,
 ) -> dict[str, dict[str, Path]]:
     """Predict every pair with ``checkpoint`` and write its filtered and dense disparities as KITTI PNGs.
 
     Returns ``{"pseudo_label": {pair_id: png}, "dense": {pair_id: png}}``; pairs whose filtered
-    label is empty are left out of ``pseudo_label`` (they carry no supervision).
+    label is empty are left out of ``pseudo_label`` (they carry no supervision). With ``density``
+    (``pixel`` or ``area``) the threshold is the one that labels that share of all the pairs' pixels,
+    pooled (:func:`density_threshold`): every prediction is then held until the threshold is known.
     """
     out_dir = Path(out_dir)
     paths: dict[str, dict[str, Path]] = {"pseudo_label": {}, "dense": {}}
+    predictions = (predict_pair(checkpoint, read_image(pair.left), read_image(pair.right), device, scale=pair.scale)
+                   for pair in tqdm(pairs, desc="mono supervision", unit="pair", disable=None))
+    if density is not None:
+        predictions = list(predictions)
+        threshold = density_threshold(((p.disparity, filter_uncertainty(p, method)) for p in predictions), density)
     with atomic_directory(out_dir) as tmp:
         for name in paths:
             (tmp / name).mkdir()
-        for pair in tqdm(pairs, desc="mono supervision", unit="pair", disable=None):
-            prediction = predict_pair(checkpoint, read_image(pair.left), read_image(pair.right), device,
-                                      scale=pair.scale)
+        for pair, prediction in zip(pairs, predictions):
             stem = f"{file_stem(pair.pair_id)}.png"
             label = label_from_prediction(prediction, method, threshold, sgbm_for(pair, method, sgbm))
             dense = np.clip(prediction.disparity, 0, None)

@@ -16,11 +16,16 @@ Each keeps a pixel when a confidence test passes; ``threshold`` is the filter's 
   agreement within ``agreement_px``, and the network's U_area < t (``area``). Its uncertainty map,
   for the label metadata, is the disagreement ``|teacher − network|`` in px.
 
+With ``rounds.rK.density`` the ``pixel`` and ``area`` filters get their threshold from the round's
+predictions instead (:func:`density_threshold`): the one that labels that share of the pooled pixels.
+
 The ``sgbm*`` filters need the pair's SGBM result (:func:`ucfnet.data.classical_stereo.pair_sgbm`),
 ``teacher`` the pair's :class:`~ucfnet.pseudo_labels.teacher_maps.TeacherView`.
 """
 
 from __future__ import annotations
+
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -33,6 +38,8 @@ from ucfnet.metrics import disparity_metrics, valid_ground_truth
 from ucfnet.pseudo_labels.teacher_maps import TeacherView
 
 METHODS = FILTERS
+#: at most this many pixels are pooled for a density's threshold: a regular subsample beyond (64 MB)
+DENSITY_SAMPLES = 1 << 24
 #: the network and SGBM agree when their disparities differ by at most this many pixels
 AGREEMENT_PX = 1.0
 
@@ -122,6 +129,25 @@ def keep_below(disparity: np.ndarray, uncertainty: np.ndarray, threshold: float)
     uncertainty = np.asarray(uncertainty)
     with np.errstate(invalid="ignore"):
         return valid_ground_truth(disparity) & np.isfinite(uncertainty) & (uncertainty < threshold)
+
+
+def density_threshold(maps: Iterable[tuple[np.ndarray, np.ndarray]], density: float, stride: int = 1) -> float:
+    """The threshold at which :func:`keep_below` keeps ``density`` of the pooled pixels of ``maps``
+    ((disparity, uncertainty) per image, every ``stride``-th pixel of each pooled): the next float32
+    above the uncertainty of rank ``round(density · n)``, so ties can only add labels. One ConfigError
+    when fewer pixels than that have a valid disparity and a finite uncertainty."""
+    values, n_pixels = [], 0
+    for disparity, uncertainty in maps:
+        disparity = np.asarray(disparity).ravel()[::stride]
+        uncertainty = np.asarray(uncertainty, dtype=np.float32).ravel()[::stride]
+        n_pixels += disparity.size
+        values.append(uncertainty[valid_ground_truth(disparity) & np.isfinite(uncertainty)])
+    pooled = np.concatenate(values) if values else np.empty(0, np.float32)
+    rank = round(density * n_pixels)
+    if not 1 <= rank <= pooled.size:
+        raise ConfigError(f"label density {density} needs {rank} of {n_pixels} pixels, but only {pooled.size}"
+                          " have a valid prediction and uncertainty")
+    return float(np.nextafter(np.partition(pooled, rank - 1)[rank - 1], np.float32(np.inf)))
 
 
 def sgbm_lrc_mask(sgbm_disparity: np.ndarray, discrepancy: np.ndarray, threshold: float) -> np.ndarray:

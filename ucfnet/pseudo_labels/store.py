@@ -13,6 +13,8 @@ The store of a round is a folder, replaced as a whole::
 
 from __future__ import annotations
 
+import logging
+import math
 import os
 from collections.abc import Callable, Sequence
 from datetime import datetime, timezone
@@ -23,21 +25,25 @@ import pandas as pd
 import pyarrow as pa
 from tqdm import tqdm
 
-from ucfnet.config import SgbmParams, TeacherParams
+from ucfnet.config import DENSITY_FILTERS, SgbmParams, TeacherParams
 from ucfnet.data.formats import KITTI_SCALE, read_disparity, write_kitti_disparity
 from ucfnet.data.pairs import StereoPair
-from ucfnet.errors import InputFileError
+from ucfnet.errors import ConfigError, InputFileError
 from ucfnet.inference.store import file_stem, read_prediction, read_prediction_table
 from ucfnet.io.atomic import atomic_directory
 from ucfnet.io.tables import read_table, write_rows
 from ucfnet.pseudo_labels.filters import (
+    DENSITY_SAMPLES,
     check_filter,
+    density_threshold,
     filter_uncertainty,
     label_from_prediction,
     label_quality,
     sgbm_for,
 )
 from ucfnet.pseudo_labels.teacher_maps import TeacherFolder, TeacherView
+
+log = logging.getLogger(__name__)
 
 PathLike = str | os.PathLike[str]
 
@@ -115,13 +121,16 @@ def write_round_labels(
     params_hash: str,
     sgbm: SgbmParams | None = None,
     teacher: TeacherParams | None = None,
+    density: float | None = None,
 ) -> pd.DataFrame:
     """Filter every pair's prediction into a KITTI PNG pseudo-label and write the round's store.
 
     ``out_dir`` is replaced as a whole (atomically). Labels ≥ :data:`KITTI_MAX_DISPARITY` cannot be
     stored; they are clipped and counted in ``n_clipped``. An image with no kept pixel is recorded
     with density 0 and ``usable=False``. ``teacher`` (its maps and tests) is read with ``method='teacher'``:
-    every pair's map is found before any label is made.
+    every pair's map is found before any label is made. With ``density`` (``pixel`` or ``area``) the
+    threshold is the one that labels that share of the pairs' pixels, pooled (:func:`density_threshold`),
+    and each row records it.
     """
     check_filter(method, threshold)
     teacher_of = _teacher_views(pairs, method, teacher)
@@ -134,6 +143,9 @@ def write_round_labels(
             f"{predictions_dir}: no prediction for pair(s) {', '.join(missing[:5])}"
             f"{' …' if len(missing) > 5 else ''} (run predict on the same pairs first)"
         )
+    if density is not None:
+        threshold = _threshold_at_density(predictions_dir, table, pairs, method, density)
+        log.info("%s: %s threshold %.6g labels %.4f of the pixels", round_name, method, threshold, density)
     rows = []
     with atomic_directory(out_dir) as tmp:
         for pair in tqdm(pairs, desc=f"labels {round_name}", unit="pair", disable=None):
@@ -172,6 +184,17 @@ def write_round_labels(
             })
         result = write_rows(rows, LABEL_SCHEMA, tmp / LABELS_TABLE)
     return result.to_pandas()
+
+
+def _threshold_at_density(predictions_dir: Path, table: pd.DataFrame, pairs: Sequence[StereoPair], method: str,
+                          density: float) -> float:
+    """``method``'s threshold that labels ``density`` of the pairs' predicted pixels, pooled."""
+    if method not in DENSITY_FILTERS:
+        raise ConfigError(f"a label density chooses the threshold of {' or '.join(DENSITY_FILTERS)}, not of {method!r}")
+    rows = table.set_index("pair_id").loc[[pair.pair_id for pair in pairs]]
+    stride = max(1, math.ceil(int((rows["height"] * rows["width"]).sum()) / DENSITY_SAMPLES))
+    predictions = (read_prediction(predictions_dir / npz) for npz in rows["npz"])
+    return density_threshold(((p.disparity, filter_uncertainty(p, method)) for p in predictions), density, stride)
 
 
 def read_label_table(path: PathLike) -> pd.DataFrame:
